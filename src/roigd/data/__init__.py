@@ -1,0 +1,1 @@
+"""Data-set readers, splits, augmentations and torch datasets."""
