@@ -25,6 +25,7 @@ import numpy as np
 
 from roigd.data.base import GraspDataset
 from roigd.data.io import (
+    MIN_GRASP_SIDE,
     TextLine,
     check_grasp,
     check_same_size,
@@ -226,7 +227,31 @@ def _parse_size(root: ET.Element, path: Path) -> tuple[int, int] | None:
 
 def _grasps_from_lines(lines: Iterable[TextLine], path: Path,
                        positions: dict[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Grasps (G, 5) and owner positions (G,) from grasp-file lines; owners map index -> position."""
+    """Grasps (G, 5) and owner positions (G,) from grasp-file lines; owners map index -> position.
+
+    All lines are converted at once; only when something is wrong does the
+    line-by-line check run, to name the line.
+    """
+    lines = list(lines)
+    if not lines:
+        return np.zeros((0, 5), dtype=np.float64), np.zeros(0, dtype=np.int64)
+    try:
+        table = np.array([line.tokens[:9] for line in lines], dtype=np.float64)
+    except ValueError:
+        table = None
+    if table is not None and table.shape == (len(lines), 9):
+        owner_index = table[:, 8]
+        lookup = {float(k): v for k, v in positions.items()}
+        owners = np.array([lookup.get(o, -1) for o in owner_index], dtype=np.int64)
+        grasps = corners_to_grasps(table[:, :8].reshape(-1, 4, 2))
+        if (owners >= 0).all() and np.isfinite(grasps).all() and (grasps[:, 2:4] > MIN_GRASP_SIDE).all():
+            return grasps, owners
+    return _grasps_line_by_line(lines, path, positions)
+
+
+def _grasps_line_by_line(lines: list[TextLine], path: Path,
+                         positions: dict[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """As :func:`_grasps_from_lines`, one line at a time: raises DataError at the first bad line."""
     grasps, owners = [], []
     for line in lines:
         values = parse_numbers(line, path, 9, allow_extra=True)[:8]

@@ -1,0 +1,58 @@
+"""``roigd score``: score a predictions file against a data set's ground truth."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from roigd.cli.output import emit_json, format_table
+from roigd.data.registry import FORMATS, open_dataset
+from roigd.evaluation.predictions import read_predictions
+from roigd.evaluation.scoring import ScoreResult, score
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "score", help="score a predictions file (grasp accuracy, mAP with grasp)",
+        description="Score the predictions file that `roigd eval` writes against a data set: top-1 grasp "
+                    "accuracy by the rectangle metric (IoU > 0.25, angle < 30 degrees) and, for "
+                    "multi-object scenes, mAP with grasp and object mAP per class.")
+    parser.add_argument("--data", required=True, type=Path, help="data set folder")
+    parser.add_argument("--format", required=True, choices=sorted(FORMATS), help="data set format")
+    parser.add_argument("--predictions", required=True, type=Path, help="predictions JSON file")
+    parser.add_argument("--split", help="score only this split of the data set (e.g. test)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
+    parser.set_defaults(func=run)
+
+
+def _headline_rows(result: ScoreResult) -> list[list[object]]:
+    judged = len(result.per_image)
+    right = sum(result.per_image.values())
+    rows: list[list[object]] = [["grasp accuracy (top-1)", result.grasp_accuracy, f"{right}/{judged} images"]]
+    if result.multi_object:
+        with_grasps = sum(c.n_gt_grasp > 0 for c in result.per_class.values())
+        rows.append(["mAP with grasp", result.map_grasp, f"{with_grasps} classes"])
+        rows.append(["object mAP", result.map_object, f"{len(result.per_class)} classes"])
+    rows.append(["images", result.images, ""])
+    return rows
+
+
+def format_result(result: ScoreResult) -> str:
+    """Human-readable tables: headline numbers, then AP per class (multi-object)."""
+    text = format_table(["metric", "value", "of"], _headline_rows(result))
+    if result.multi_object and result.per_class:
+        rows = [[name, c.ap, c.ap_grasp, c.n_gt, c.n_gt_grasp] for name, c in result.per_class.items()]
+        text += "\n\n" + format_table(["class", "AP", "AP with grasp", "objects", "with grasps"], rows)
+    return text
+
+
+def run(args: argparse.Namespace) -> int:
+    predictions = read_predictions(args.predictions)
+    dataset = open_dataset(args.data, args.format, split=None)
+    split_ids = dataset.split_ids(args.split) if args.split else None
+    result = score(dataset, predictions, split_ids, source=args.predictions, progress=True)
+    if args.json:
+        emit_json(result.to_dict())
+    else:
+        print(format_result(result))
+    return 0

@@ -1,0 +1,208 @@
+"""Score a predictions file against a data set's ground truth.
+
+Two kinds of result (:meth:`ScoreResult.to_dict` holds exactly the keys that apply):
+
+- Single-object data sets (no scored image has more than one object, and no
+  prediction carries a label or box; Cornell, Jacquard): ``grasp_accuracy``,
+  ``per_image``, ``images``.
+- Otherwise (VMRD, our synthetic scenes, or predictions with labels/boxes):
+  ``grasp_accuracy``, ``map_grasp``, ``map_object``, ``per_class``,
+  ``per_image``, ``images``. Every detection then needs a label and a box.
+
+``grasp_accuracy`` is always the rectangle-metric accuracy of the top-1 grasp:
+the first grasp of the image's highest-scoring detection, judged against all
+ground-truth grasps of the image (in a multi-object scene: "is the scene's best
+grasp a good grasp of some object"). An image without predictions counts as
+wrong. Images without any ground-truth grasp cannot be judged: they are left
+out of ``grasp_accuracy`` and ``per_image`` (``images`` still counts them).
+mAP follows :mod:`roigd.evaluation.metrics`; images without predictions leave
+all their objects unmatched. ``per_class`` lists the classes with ground truth
+(the ones averaged); ``ap_grasp`` is NaN (null in JSON) for a class none of
+whose objects has a grasp.
+
+Predictions for images of the data set outside ``split_ids`` are ignored; an
+image id the data set does not have at all is a DataError.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from roigd.data.base import GraspDataset
+from roigd.errors import DataError
+from roigd.evaluation.metrics import (Detections, GroundTruth, accuracy, evaluate_detections,
+                                      grouped_rectangle_metric)
+from roigd.evaluation.predictions import Detection, ImagePredictions
+from roigd.records import Annotation
+
+
+@dataclass(frozen=True)
+class ClassScore:
+    """AP of one class; ``n_gt`` objects, ``n_gt_grasp`` of them with grasps."""
+
+    ap: float
+    ap_grasp: float
+    n_gt: int
+    n_gt_grasp: int
+
+
+@dataclass(frozen=True)
+class ScoreResult:
+    """Scores of one predictions file (see the module doc for which fields apply).
+
+    grasp_accuracy: fraction of judged images whose top-1 grasp is right.
+    per_image: image id -> top-1 grasp right (images with ground-truth grasps).
+    images: number of images scored.
+    map_grasp, map_object: mAP with grasp and object mAP, None for
+        single-object scoring (NaN when no class has ground truth).
+    per_class: class name -> ClassScore, None for single-object scoring.
+    """
+
+    grasp_accuracy: float
+    per_image: dict[str, bool]
+    images: int
+    map_grasp: float | None = None
+    map_object: float | None = None
+    per_class: dict[str, ClassScore] | None = None
+
+    @property
+    def multi_object(self) -> bool:
+        return self.per_class is not None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``--json`` object: keys of issue 2 item 6 that apply, in a fixed order."""
+        out: dict[str, Any] = {"grasp_accuracy": self.grasp_accuracy}
+        if self.per_class is not None:
+            out["map_grasp"] = self.map_grasp
+            out["map_object"] = self.map_object
+            out["per_class"] = {name: {"ap": c.ap, "ap_grasp": c.ap_grasp} for name, c in self.per_class.items()}
+        out["per_image"] = dict(self.per_image)
+        out["images"] = self.images
+        return out
+
+
+def _has_label_or_box(predictions: Mapping[str, ImagePredictions]) -> bool:
+    return any(d.label is not None or d.box is not None for p in predictions.values() for d in p.detections)
+
+
+def _check_ids(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
+               source: str | Path | None) -> None:
+    for image_id in predictions:
+        try:
+            dataset.position(image_id)
+        except DataError:
+            raise DataError(source, f"image {image_id!r} is not in the {dataset.format_name or 'given'} "
+                                    f"data set at {dataset.root}") from None
+
+
+def _top_grasp(pred: ImagePredictions | None) -> np.ndarray:
+    """(5,) the image's top-1 grasp, NaN when it has none."""
+    best = pred.best() if pred is not None else None
+    grasp = best.top_grasp if best is not None else None
+    return np.full(5, np.nan) if grasp is None else grasp
+
+
+def _ground_truth(annotations: Sequence[Annotation], class_ids: Mapping[str, int]) -> GroundTruth:
+    """All objects and grasps as flat arrays; grasp owners become object rows."""
+    n_objects = np.array([len(ann.objects) for ann in annotations], dtype=np.int64)
+    first_row = np.concatenate([[0], np.cumsum(n_objects)[:-1]]) if annotations else np.zeros(0, np.int64)
+    boxes = [ann.boxes for ann in annotations]
+    grasps = [ann.grasps for ann in annotations]
+    owners = [ann.grasp_owner + row for ann, row in zip(annotations, first_row.tolist())]
+    return GroundTruth(
+        boxes=np.concatenate(boxes) if boxes else np.zeros((0, 4)),
+        labels=[class_ids[name] for ann in annotations for name in ann.class_names],
+        image=np.repeat(np.arange(len(annotations)), n_objects),
+        grasps=np.concatenate(grasps) if grasps else np.zeros((0, 5)),
+        grasp_owner=np.concatenate(owners) if owners else np.zeros(0, np.int64))
+
+
+def _detections(ids: Sequence[str], predictions: Mapping[str, ImagePredictions], class_ids: Mapping[str, int],
+                source: str | Path | None) -> Detections:
+    """All detections of the scored images as flat arrays; DataError if one lacks a label or box."""
+    rows: list[tuple[int, Detection]] = []
+    for number, image_id in enumerate(ids):
+        pred = predictions.get(image_id)
+        for k, det in enumerate(pred.detections if pred is not None else ()):
+            if det.label is None or det.box is None:
+                missing = "label" if det.label is None else "box"
+                raise DataError(source, f"image {image_id!r}, detection {k}: has no {missing}; scoring objects "
+                                        "(several per image, or any prediction with a label or box) needs both")
+            rows.append((number, det))
+    nan_grasp = np.full(5, np.nan)
+    return Detections(
+        boxes=np.array([d.box for _, d in rows]).reshape(-1, 4),
+        labels=[class_ids[d.label] for _, d in rows],
+        scores=[d.score for _, d in rows],
+        top_grasps=np.array([nan_grasp if d.top_grasp is None else d.top_grasp for _, d in rows]).reshape(-1, 5),
+        image=[number for number, _ in rows])
+
+
+def _class_ids(annotations: Sequence[Annotation], predictions: Mapping[str, ImagePredictions]) -> dict[str, int]:
+    """Class ids: classes with ground truth first (sorted), then predicted-only labels."""
+    truth = sorted({name for ann in annotations for name in ann.class_names})
+    extra = sorted({d.label for p in predictions.values() for d in p.detections
+                    if d.label is not None} - set(truth))
+    return {name: i for i, name in enumerate(truth + extra)}
+
+
+def _top1(annotations: Sequence[Annotation], ids: Sequence[str],
+          predictions: Mapping[str, ImagePredictions]) -> dict[str, bool]:
+    """Image id -> top-1 grasp right, for the images with ground-truth grasps."""
+    judged = [i for i, ann in enumerate(annotations) if ann.grasps.shape[0]]
+    top = np.array([_top_grasp(predictions.get(ids[i])) for i in judged]).reshape(-1, 5)
+    truth = [annotations[i].grasps for i in judged]
+    truth_image = np.repeat(np.arange(len(judged)), [t.shape[0] for t in truth])
+    ok = grouped_rectangle_metric(top, np.arange(len(judged)),
+                                  np.concatenate(truth) if truth else np.zeros((0, 5)), truth_image)
+    return {ids[i]: bool(v) for i, v in zip(judged, ok)}
+
+
+def _object_scores(annotations: Sequence[Annotation], ids: Sequence[str],
+                   predictions: Mapping[str, ImagePredictions],
+                   source: str | Path | None) -> tuple[float, float, dict[str, ClassScore]]:
+    class_ids = _class_ids(annotations, predictions)
+    dets = _detections(ids, predictions, class_ids, source)
+    result = evaluate_detections(dets, _ground_truth(annotations, class_ids), n_classes=len(class_ids))
+    per_class = {name: ClassScore(ap=float(result.ap[c]), ap_grasp=float(result.ap_grasp[c]),
+                                  n_gt=int(result.n_gt[c]), n_gt_grasp=int(result.n_gt_grasp[c]))
+                 for name, c in sorted(class_ids.items()) if result.n_gt[c] > 0}
+    return result.map_grasp, result.map_object, per_class
+
+
+def score(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
+          split_ids: Sequence[str] | None = None, *, source: str | Path | None = None,
+          progress: bool = False) -> ScoreResult:
+    """Score ``predictions`` (image id -> ImagePredictions) on ``dataset``.
+
+    split_ids: the images to score (default: all of ``dataset.ids``).
+    source: the predictions file, named in errors. progress: a tqdm bar on
+    stderr (shown only on a terminal). Reads annotations only (no pixels).
+    Raises DataError for a predicted image id the data set does not hold,
+    and for detections without label or box when objects are scored.
+    """
+    _check_ids(dataset, predictions, source)
+    ids = list(dataset.ids if split_ids is None else split_ids)
+    repeated = [image_id for image_id, n in Counter(ids).items() if n > 1]
+    if repeated:
+        raise DataError(dataset.root, f"image {repeated[0]!r} is listed twice in the images to score")
+    positions = [dataset.position(image_id) for image_id in ids]
+    bar = tqdm(positions, desc="reading annotations", unit="img", file=sys.stderr,
+               disable=None if progress else True)
+    annotations = [dataset.annotation(pos) for pos in bar]
+    per_image = _top1(annotations, ids, predictions)
+    grasp_accuracy = accuracy(per_image.values())
+    single = not _has_label_or_box(predictions) and all(len(ann.objects) <= 1 for ann in annotations)
+    if single:
+        return ScoreResult(grasp_accuracy=grasp_accuracy, per_image=per_image, images=len(ids))
+    map_grasp, map_object, per_class = _object_scores(annotations, ids, predictions, source)
+    return ScoreResult(grasp_accuracy=grasp_accuracy, per_image=per_image, images=len(ids),
+                       map_grasp=map_grasp, map_object=map_object, per_class=per_class)

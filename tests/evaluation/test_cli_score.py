@@ -1,0 +1,144 @@
+"""`roigd score` through roigd.cli.main.main: real samples, a VMRD-layout folder, bad files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from roigd.cli.main import main
+from roigd.data.registry import open_dataset
+from roigd.data.vmrd import write_image_sets, write_sample
+from roigd.evaluation.predictions import Detection, ImagePredictions, ground_truth_predictions, write_predictions
+from roigd.records import Annotation, GraspObject, Sample
+
+
+def gt_predictions(root: Path, fmt: str, out: Path, with_objects: bool = False) -> Path:
+    dataset = open_dataset(root, fmt)
+    write_predictions(out, [ground_truth_predictions(dataset.annotation(i), with_objects) for i in range(len(dataset))])
+    return out
+
+
+def score_json(capsys: pytest.CaptureFixture, *args: str) -> dict:
+    assert main(["score", *args, "--json"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("\n") == 1
+    return json.loads(out)
+
+
+@pytest.mark.parametrize("folder, fmt, n_images", [("cornell-samples", "cornell", 2), ("jacquard-samples", "jacquard", 48)])
+def test_ground_truth_scores_one_on_real_samples(shared_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture,
+                                                 folder: str, fmt: str, n_images: int) -> None:
+    preds = gt_predictions(shared_data / folder, fmt, tmp_path / "p.json")
+    result = score_json(capsys, "--data", str(shared_data / folder), "--format", fmt, "--predictions", str(preds))
+    assert set(result) == {"grasp_accuracy", "per_image", "images"}
+    assert result["grasp_accuracy"] == 1.0 and result["images"] == n_images
+    assert all(result["per_image"].values()) and len(result["per_image"]) == n_images
+
+
+def test_cornell_off_by_a_quarter_turn_scores_zero(shared_data: Path, tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture) -> None:
+    dataset = open_dataset(shared_data / "cornell-samples", "cornell")
+    preds = []
+    for i in range(len(dataset)):
+        grasps = dataset.annotation(i).grasps[:1].copy()
+        grasps[:, 4] += 90.0
+        preds.append(ImagePredictions(dataset.ids[i], [Detection(label=None, score=1.0, box=None, grasps=grasps,
+                                                                 grasp_scores=[1.0])]))
+    write_predictions(tmp_path / "p.json", preds)
+    result = score_json(capsys, "--data", str(shared_data / "cornell-samples"), "--format", "cornell",
+                        "--predictions", str(tmp_path / "p.json"))
+    assert result["grasp_accuracy"] == 0.0
+
+
+def vmrd_folder(root: Path) -> Path:
+    """Three small scenes: mug + box (box without grasps), mug, cup."""
+    scenes = [
+        [("mug", [10, 10, 60, 50], [[35, 30, 30, 10, 0]]), ("box", [80, 20, 140, 70], [])],
+        [("mug", [20, 30, 80, 70], [[50, 50, 30, 10, 45], [50, 50, 30, 10, -45]])],
+        [("cup", [30, 10, 70, 60], [[50, 35, 20, 8, 90]])],
+    ]
+    ids = []
+    for n, objects in enumerate(scenes):
+        image_id = f"{n:05d}"
+        grasps = [g for _, _, gs in objects for g in gs]
+        owner = [k for k, (_, _, gs) in enumerate(objects) for _ in gs]
+        ann = Annotation(image_id=image_id, size=(90, 160),
+                         objects=tuple(GraspObject(index=k + 1, name=name, box=np.array(b, dtype=float))
+                                       for k, (name, b, _) in enumerate(objects)),
+                         grasps=np.array(grasps, dtype=float).reshape(-1, 5), grasp_owner=owner)
+        write_sample(root, Sample(annotation=ann, image=np.zeros((90, 160, 3), dtype=np.uint8)))
+        ids.append(image_id)
+    write_image_sets(root, {"trainval": ids[:1], "test": ids[1:]})
+    return root
+
+
+def test_vmrd_ground_truth_scores_one(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    data = vmrd_folder(tmp_path / "vmrd")
+    preds = gt_predictions(data, "vmrd", tmp_path / "p.json", with_objects=True)
+    result = score_json(capsys, "--data", str(data), "--format", "vmrd", "--predictions", str(preds))
+    assert list(result) == ["grasp_accuracy", "map_grasp", "map_object", "per_class", "per_image", "images"]
+    assert result["map_grasp"] == 1.0 and result["map_object"] == 1.0 and result["images"] == 3
+    assert result["per_class"] == {"box": {"ap": 1.0, "ap_grasp": None}, "cup": {"ap": 1.0, "ap_grasp": 1.0},
+                                   "mug": {"ap": 1.0, "ap_grasp": 1.0}}
+    split = score_json(capsys, "--data", str(data), "--format", "vmrd", "--predictions", str(preds),
+                       "--split", "test")
+    assert split["images"] == 2 and sorted(split["per_image"]) == ["00001", "00002"]
+    assert sorted(split["per_class"]) == ["cup", "mug"]
+
+
+def test_vmrd_human_table(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    data = vmrd_folder(tmp_path / "vmrd")
+    preds = gt_predictions(data, "vmrd", tmp_path / "p.json", with_objects=True)
+    dataset = open_dataset(data, "vmrd")
+    first = ground_truth_predictions(dataset.load_annotation("00000"), True)
+    write_predictions(preds, [first])  # only the first scene predicted
+    assert main(["score", "--data", str(data), "--format", "vmrd", "--predictions", str(preds)]) == 0
+    out = capsys.readouterr().out
+    assert "mAP with grasp" in out and "object mAP" in out
+    assert "1/3 images" in out
+    mug_row = next(line for line in out.splitlines() if line.startswith("mug"))
+    assert mug_row.split()[1:3] == ["0.5000", "0.5000"]
+    box_row = next(line for line in out.splitlines() if line.startswith("box"))
+    assert box_row.split()[1:3] == ["1.0000", "-"]
+
+
+def run_bad(capsys: pytest.CaptureFixture, data: Path, fmt: str, preds: Path) -> str:
+    code = main(["score", "--data", str(data), "--format", fmt, "--predictions", str(preds), "--json"])
+    captured = capsys.readouterr()
+    assert code == 2
+    assert captured.out == ""
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    return lines[0]
+
+
+@pytest.mark.parametrize("text, expected", [
+    ('{"images": [\n{"image": "pcd0100", "detections": [}]}', "p.json:2: not valid JSON"),
+    ('{"images": [{"image": "pcd0100"}]}', "images[0]: missing key 'detections'"),
+    ('{"images": [{"image": "pcd0100", "detections": [{"score": "x", "grasps": []}]}]}',
+     "images[0].detections[0].score: expected a number"),
+    ('{"images": [{"image": "pcd9999", "detections": []}]}', "p.json: image 'pcd9999' is not in the cornell data set"),
+])
+def test_bad_predictions_give_one_line_and_exit_2(shared_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture,
+                                                  text: str, expected: str) -> None:
+    path = tmp_path / "p.json"
+    path.write_text(text)
+    line = run_bad(capsys, shared_data / "cornell-samples", "cornell", path)
+    assert line.startswith("roigd: error: ") and expected in line
+
+
+def test_missing_label_on_scenes_gives_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    data = vmrd_folder(tmp_path / "vmrd")
+    path = tmp_path / "p.json"
+    path.write_text('{"images": [{"image": "00001", "detections": [{"score": 1, "grasps": []}]}]}')
+    assert "image '00001', detection 0: has no label" in run_bad(capsys, data, "vmrd", path)
+
+
+def test_unknown_split_gives_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    data = vmrd_folder(tmp_path / "vmrd")
+    preds = gt_predictions(data, "vmrd", tmp_path / "p.json", with_objects=True)
+    code = main(["score", "--data", str(data), "--format", "vmrd", "--predictions", str(preds), "--split", "nope"])
+    assert code == 2 and "unknown split 'nope'" in capsys.readouterr().err
