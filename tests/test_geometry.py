@@ -78,6 +78,10 @@ def test_iou_hand_cases() -> None:
     assert geo.rotated_iou(a, cross)[0, 0] == pytest.approx(4.0 / 12.0)
     far = np.array([[100.0, 0.0, 4.0, 2.0, 0.0]])
     assert geo.rotated_iou(a, far)[0, 0] == 0.0
+    touching = np.array([[4.0, 0.0, 4.0, 2.0, 0.0], [0.0, 2.0, 4.0, 2.0, 180.0]])
+    assert geo.rotated_iou(a, touching)[0] == pytest.approx([0.0, 0.0], abs=1e-12)
+    inner_on_edge = np.array([[1.0, 0.0, 2.0, 2.0, 0.0]])  # shares three edges' lines with a
+    assert geo.rotated_iou(a, inner_on_edge)[0, 0] == pytest.approx(0.5)
     degenerate = np.array([[0.0, 0.0, 0.0, 2.0, 0.0]])
     assert geo.rotated_iou(a, degenerate)[0, 0] == 0.0
 

@@ -128,53 +128,60 @@ def grasp_mask(grasp: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 # Rotated IoU
 # ----------------------------------------------------------------------------
 
-def _points_inside(points: np.ndarray, quads: np.ndarray) -> np.ndarray:
-    """(P, K) mask: points (P, K, 2) inside convex quads (P, 4, 2) of either orientation."""
-    edges = np.roll(quads, -1, axis=1) - quads  # (P, 4, 2)
-    rel = points[:, :, None, :] - quads[:, None, :, :]  # (P, K, 4, 2)
-    cross = edges[:, None, :, 0] * rel[..., 1] - edges[:, None, :, 1] * rel[..., 0]  # (P, K, 4)
-    scale = np.linalg.norm(edges, axis=-1)[:, None, :] * 1e-9 + 1e-12
-    return np.all(cross >= -scale, axis=-1) | np.all(cross <= scale, axis=-1)
+def _clipped_boundary_integral(edges_from: np.ndarray, clip: np.ndarray, own_collinear: bool) -> np.ndarray:
+    """Sum over the edges of one polygon, clipped to the other, of cross(start, end).
+
+    ``edges_from`` and ``clip`` are (P, 4, 2) counter-clockwise (in x-right,
+    y-down coordinates, i.e. positive shoelace) convex quads. Each edge of
+    ``edges_from`` is clipped to ``clip`` by its four half-planes
+    (Cyrus-Beck). An edge lying on an edge of ``clip`` counts only when
+    ``own_collinear`` is set and both run the same way, so a shared boundary
+    is counted once and a boundary between touching quads not at all.
+    """
+    start = edges_from[:, :, None, :]                       # (P, 4, 1, 2)
+    seg = (np.roll(edges_from, -1, axis=1) - edges_from)[:, :, None, :]
+    base = clip[:, None, :, :]                             # (P, 1, 4, 2)
+    edge = (np.roll(clip, -1, axis=1) - clip)[:, None, :, :]
+    rel = start - base
+    n0 = edge[..., 0] * rel[..., 1] - edge[..., 1] * rel[..., 0]  # (P, 4, 4)
+    n1 = edge[..., 0] * seg[..., 1] - edge[..., 1] * seg[..., 0]
+    edge_len = np.hypot(edge[..., 0], edge[..., 1])
+    seg_len = np.hypot(seg[..., 0], seg[..., 1])
+    parallel = np.abs(n1) <= 1e-9 * edge_len * seg_len
+    on_line = parallel & (np.abs(n0) <= 1e-7 * edge_len * (1.0 + seg_len))
+    same_way = (edge[..., 0] * seg[..., 0] + edge[..., 1] * seg[..., 1]) > 0
+    keep_on_line = on_line & same_way if own_collinear else np.zeros_like(on_line)
+    outside = (parallel & ~on_line & (n0 < 0)) | (on_line & ~keep_on_line)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_cross = np.where(parallel, 0.0, -n0 / np.where(parallel, 1.0, n1))
+    t_lo = np.max(np.where(~parallel & (n1 > 0), t_cross, 0.0), axis=2).clip(0.0, 1.0)
+    t_hi = np.min(np.where(~parallel & (n1 < 0), t_cross, 1.0), axis=2).clip(0.0, 1.0)
+    valid = (t_hi > t_lo) & ~outside.any(axis=2)
+    p_lo = start[:, :, 0, :] + t_lo[..., None] * seg[:, :, 0, :]
+    p_hi = start[:, :, 0, :] + t_hi[..., None] * seg[:, :, 0, :]
+    cross = p_lo[..., 0] * p_hi[..., 1] - p_hi[..., 0] * p_lo[..., 1]
+    return np.where(valid, cross, 0.0).sum(axis=1)
 
 
 def _intersection_areas(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Exact intersection areas of convex quads a, b (P, 4, 2), pairwise by row."""
-    p = a.shape[0]
-    a_in_b = _points_inside(a, b)
-    b_in_a = _points_inside(b, a)
-    # Edge-edge intersections: 4 x 4 per pair.
-    a0, a1 = a[:, :, None, :], np.roll(a, -1, axis=1)[:, :, None, :]
-    b0, b1 = b[:, None, :, :], np.roll(b, -1, axis=1)[:, None, :, :]
-    da, db = a1 - a0, b1 - b0
-    denom = da[..., 0] * db[..., 1] - da[..., 1] * db[..., 0]
-    diff = b0 - a0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ta = (diff[..., 0] * db[..., 1] - diff[..., 1] * db[..., 0]) / denom
-        tb = (diff[..., 0] * da[..., 1] - diff[..., 1] * da[..., 0]) / denom
-    edge_ok = (np.abs(denom) > 1e-12) & (ta >= 0.0) & (ta <= 1.0) & (tb >= 0.0) & (tb <= 1.0)
-    cross_pts = (a0 + np.where(edge_ok, ta, 0.0)[..., None] * da).reshape(p, 16, 2)
-    pts = np.concatenate([a, b, cross_pts], axis=1)  # (P, 24, 2)
-    valid = np.concatenate([a_in_b, b_in_a, edge_ok.reshape(p, 16)], axis=1)
-    count = valid.sum(axis=1)
-    centre = (pts * valid[..., None]).sum(axis=1) / np.maximum(count, 1)[:, None]
-    rel = pts - centre[:, None, :]
-    ang = np.where(valid, np.arctan2(rel[..., 1], rel[..., 0]), np.inf)
-    order = np.argsort(ang, axis=1)
-    sorted_pts = np.take_along_axis(rel, order[..., None], axis=1)
-    sorted_valid = np.take_along_axis(valid, order, axis=1)
-    first = sorted_pts[:, :1, :]
-    sorted_pts = np.where(sorted_valid[..., None], sorted_pts, first)
-    x, y = sorted_pts[..., 0], sorted_pts[..., 1]
-    area = 0.5 * np.abs(np.sum(x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y, axis=1))
-    return np.where(count >= 3, area, 0.0)
+    """Exact intersection areas of convex quads a, b (P, 4, 2), pairwise by row.
+
+    Green's theorem over the boundary of the intersection: the parts of a's
+    edges inside b plus the parts of b's edges inside a. No vertex sorting.
+    """
+    offset = a.mean(axis=1, keepdims=True)  # centre the pair for precision
+    a, b = a - offset, b - offset
+    total = _clipped_boundary_integral(a, b, True) + _clipped_boundary_integral(b, a, False)
+    return np.clip(0.5 * total, 0.0, None)
 
 
-def rotated_iou(grasps_a: np.ndarray, grasps_b: np.ndarray, chunk: int = 65536) -> np.ndarray:
+def rotated_iou(grasps_a: np.ndarray, grasps_b: np.ndarray, chunk: int = 4096) -> np.ndarray:
     """Exact IoU (Jaccard index) of every pair of rotated rectangles, shape (N, M).
 
     ``grasps_a`` (N, 5) and ``grasps_b`` (M, 5) in roigd's convention. Pairs
     whose circumscribed circles do not meet are 0 without clipping; the rest
-    are clipped exactly (vertices inside + edge crossings, ordered by angle).
+    are clipped exactly (each edge clipped to the other rectangle, area by
+    Green's theorem).
     Rectangles of zero area have IoU 0 with everything.
     """
     ga, gb = as_grasps(grasps_a), as_grasps(grasps_b)
