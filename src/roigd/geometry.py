@@ -175,33 +175,47 @@ def _intersection_areas(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.clip(0.5 * total, 0.0, None)
 
 
-def rotated_iou(grasps_a: np.ndarray, grasps_b: np.ndarray, chunk: int = 4096) -> np.ndarray:
+def paired_rotated_iou(grasps_a: np.ndarray, grasps_b: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    """Exact IoU of rotated rectangles row by row: (N,) for (N, 5) and (N, 5).
+
+    Pairs whose circumscribed circles do not meet are 0 without clipping; the
+    rest are clipped exactly (each edge clipped to the other rectangle, area
+    by Green's theorem), ``chunk`` pairs at a time. Rectangles of zero area
+    have IoU 0 with everything.
+    """
+    ga, gb = as_grasps(grasps_a), as_grasps(grasps_b)
+    if ga.shape != gb.shape:
+        raise ValueError(f"paired grasps must have the same shape, got {ga.shape} and {gb.shape}")
+    out = np.zeros(ga.shape[0], dtype=np.float64)
+    area_a = np.abs(ga[:, 2] * ga[:, 3])
+    area_b = np.abs(gb[:, 2] * gb[:, 3])
+    reach = 0.5 * (np.hypot(ga[:, 2], ga[:, 3]) + np.hypot(gb[:, 2], gb[:, 3]))
+    dist2 = (ga[:, 0] - gb[:, 0]) ** 2 + (ga[:, 1] - gb[:, 1]) ** 2
+    rows = np.nonzero((dist2 < reach ** 2) & (area_a > 0) & (area_b > 0))[0]
+    for start in range(0, rows.size, chunk):
+        i = rows[start:start + chunk]
+        inter = _intersection_areas(grasps_to_corners(ga[i]), grasps_to_corners(gb[i]))
+        union = area_a[i] + area_b[i] - inter
+        out[i] = np.clip(inter / np.maximum(union, _EPS), 0.0, 1.0)
+    return out
+
+
+def rotated_iou(grasps_a: np.ndarray, grasps_b: np.ndarray) -> np.ndarray:
     """Exact IoU (Jaccard index) of every pair of rotated rectangles, shape (N, M).
 
-    ``grasps_a`` (N, 5) and ``grasps_b`` (M, 5) in roigd's convention. Pairs
-    whose circumscribed circles do not meet are 0 without clipping; the rest
-    are clipped exactly (each edge clipped to the other rectangle, area by
-    Green's theorem).
-    Rectangles of zero area have IoU 0 with everything.
+    ``grasps_a`` (N, 5) and ``grasps_b`` (M, 5) in roigd's convention; only
+    pairs whose circumscribed circles meet are clipped (see
+    :func:`paired_rotated_iou`).
     """
     ga, gb = as_grasps(grasps_a), as_grasps(grasps_b)
     out = np.zeros((ga.shape[0], gb.shape[0]), dtype=np.float64)
     if out.size == 0:
         return out
-    ca, cb = grasps_to_corners(ga), grasps_to_corners(gb)
-    area_a = np.abs(ga[:, 2] * ga[:, 3])
-    area_b = np.abs(gb[:, 2] * gb[:, 3])
     ra = 0.5 * np.hypot(ga[:, 2], ga[:, 3])
     rb = 0.5 * np.hypot(gb[:, 2], gb[:, 3])
     dist2 = (ga[:, None, 0] - gb[None, :, 0]) ** 2 + (ga[:, None, 1] - gb[None, :, 1]) ** 2
-    near = dist2 < (ra[:, None] + rb[None, :]) ** 2
-    near &= (area_a[:, None] > 0) & (area_b[None, :] > 0)
-    ii, jj = np.nonzero(near)
-    for start in range(0, ii.size, chunk):
-        i, j = ii[start:start + chunk], jj[start:start + chunk]
-        inter = _intersection_areas(ca[i], cb[j])
-        union = area_a[i] + area_b[j] - inter
-        out[i, j] = np.clip(inter / np.maximum(union, _EPS), 0.0, 1.0)
+    ii, jj = np.nonzero(dist2 < (ra[:, None] + rb[None, :]) ** 2)
+    out[ii, jj] = paired_rotated_iou(ga[ii], gb[jj])
     return out
 
 
@@ -307,18 +321,22 @@ def centres_inside(grasps: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return (g[:, 0] >= -0.5) & (g[:, 0] < width - 0.5) & (g[:, 1] >= -0.5) & (g[:, 1] < height - 0.5)
 
 
+def paired_box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
+    """IoU (N,) of axis-aligned boxes (x1, y1, x2, y2) row by row: (N, 4) and (N, 4)."""
+    a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 4)
+    b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 4)
+    wh = np.clip(np.minimum(a[..., 2:], b[..., 2:]) - np.maximum(a[..., :2], b[..., :2]), 0.0, None)
+    inter = wh[..., 0] * wh[..., 1]
+    union = (a[..., 2] - a[..., 0]) * (a[..., 3] - a[..., 1]) + (b[..., 2] - b[..., 0]) * (b[..., 3] - b[..., 1]) - inter
+    return np.where(union > 0, inter / np.maximum(union, _EPS), 0.0)
+
+
 def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
     """IoU (N, M) of axis-aligned boxes (x1, y1, x2, y2) in pixels."""
     a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 4)
     b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 4)
-    lt = np.maximum(a[:, None, :2], b[None, :, :2])
-    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    wh = np.clip(rb - lt, 0.0, None)
-    inter = wh[..., 0] * wh[..., 1]
-    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-    union = area_a[:, None] + area_b[None, :] - inter
-    return np.where(union > 0, inter / np.maximum(union, _EPS), 0.0)
+    n, m = a.shape[0], b.shape[0]
+    return paired_box_iou(np.repeat(a, m, axis=0), np.tile(b, (n, 1))).reshape(n, m)
 
 
 def grasps_bounding_box(grasps: np.ndarray) -> np.ndarray:

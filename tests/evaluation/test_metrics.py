@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 
 from roigd.evaluation.metrics import (Detections, GroundTruth, accuracy, average_precision, evaluate_detections,
-                                      grouped_rectangle_metric, judge_detections, match_detections, paired_box_iou,
-                                      top1_correct)
-from roigd.geometry import box_iou, rectangle_metric
+                                      grouped_rectangle_metric, judge_detections, match_detections, top1_correct)
+from roigd.geometry import box_iou, paired_box_iou, paired_rotated_iou, rectangle_metric, rotated_iou
 
 GT_GRASP = np.array([100.0, 100.0, 40.0, 20.0, 0.0])
 MUG, CUP, BOWL, KNIFE = 0, 1, 2, 3
@@ -231,8 +230,7 @@ def random_scene_grasps(rng: np.random.Generator, n: int) -> np.ndarray:
                             rng.uniform(5, 30, n), rng.uniform(-90, 90, n)])
 
 
-@pytest.mark.parametrize("block_pairs", [1, 50, 1 << 18])
-def test_grouped_rectangle_metric_equals_per_group_rectangle_metric(block_pairs: int) -> None:
+def test_grouped_rectangle_metric_equals_per_group_rectangle_metric() -> None:
     rng = np.random.default_rng(1)
     n_groups = 40
     truth_g = random_scene_grasps(rng, 400)
@@ -242,7 +240,7 @@ def test_grouped_rectangle_metric_equals_per_group_rectangle_metric(block_pairs:
                            random_scene_grasps(rng, 50), np.full((5, 5), np.nan)])
     own_group = np.where(rng.uniform(size=150) < 0.8, truth_group[source], rng.integers(-1, n_groups + 3, 150))
     pred_group = np.concatenate([own_group, rng.integers(-1, n_groups + 3, 50), np.zeros(5, dtype=int)])
-    got = grouped_rectangle_metric(pred, pred_group, truth_g, truth_group, block_pairs=block_pairs)
+    got = grouped_rectangle_metric(pred, pred_group, truth_g, truth_group)
     expected = [g >= 0 and np.all(np.isfinite(p)) and bool(rectangle_metric(p, truth_g[truth_group == g])[0])
                 for p, g in zip(pred, pred_group)]
     assert got.tolist() == expected
@@ -271,6 +269,13 @@ def test_matching_many_images_equals_matching_each_image() -> None:
     for name in ("object_tp", "grasp_tp", "grasp_counted"):
         assert getattr(judged, name).tolist() == np.concatenate([getattr(j, name) for j in one_by_one]).tolist()
     assert 0 < judged.grasp_tp.sum() < judged.object_tp.sum() < d.boxes.shape[0]
+
+
+def test_paired_ious_are_the_diagonals() -> None:
+    rng = np.random.default_rng(3)
+    ga = np.column_stack([rng.uniform(0, 50, (40, 2)), rng.uniform(5, 30, (40, 2)), rng.uniform(-90, 90, 40)])
+    gb = ga + np.column_stack([rng.normal(0, 5, (40, 2)), np.zeros((40, 2)), rng.normal(0, 20, 40)])
+    np.testing.assert_allclose(paired_rotated_iou(ga, gb), np.diag(rotated_iou(ga, gb)), atol=1e-12)
 
 
 def test_paired_box_iou_is_the_diagonal_of_box_iou() -> None:

@@ -19,7 +19,7 @@ without a prediction counts as wrong.
 Detection matching follows PASCAL VOC: per image and class, detections are
 taken by decreasing score; each takes the ground-truth object of its class with
 the highest box IoU (as :func:`roigd.geometry.box_iou`, computed per pair by
-:func:`paired_box_iou`; the first of equals in file order). With
+:func:`roigd.geometry.paired_box_iou`; the first of equals in file order). With
 IoU > 0.5 it is a true positive if that object is not yet matched, otherwise a
 duplicate and a false positive; with IoU <= 0.5 it is a false positive. A
 detection never falls back to its second-best object.
@@ -54,12 +54,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from roigd.geometry import RECT_METRIC_ANGLE, RECT_METRIC_IOU, angle_difference, as_grasps, rotated_iou
+from roigd.geometry import (
+    RECT_METRIC_ANGLE,
+    RECT_METRIC_IOU,
+    angle_difference,
+    as_grasps,
+    paired_box_iou,
+    paired_rotated_iou,
+)
 
 BOX_IOU_THRESHOLD = 0.5
-
-CHUNK_PAIRS = 1 << 15
-"""Rows x columns of one dense block when comparing rows group by group."""
 
 
 def accuracy(correct: Iterable[bool]) -> float:
@@ -136,69 +140,8 @@ def _group_pairs(query_group: np.ndarray, truth_group: np.ndarray) -> _Pairs:
     return _Pairs(query, truth, np.repeat(common, per_group))
 
 
-def _block_bounds(rows: list[int], cols: list[int], budget: int) -> list[tuple[int, int]]:
-    """Ranges [a, b) of consecutive groups whose rows x columns stay within ``budget``."""
-    bounds, first, n_rows, n_cols = [], 0, 0, 0
-    for g, (r, c) in enumerate(zip(rows, cols)):
-        if g > first and (n_rows + r) * (n_cols + c) > budget:
-            bounds.append((first, g))
-            first, n_rows, n_cols = g, 0, 0
-        n_rows, n_cols = n_rows + r, n_cols + c
-    if rows:
-        bounds.append((first, len(rows)))
-    return bounds
-
-
-def _sorted_members(rows: np.ndarray, rank: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Distinct ``rows`` ordered by group rank, the start of each group in that order, and each row's position."""
-    unique_rows, first = np.unique(rows, return_index=True)
-    order = np.argsort(rank[first], kind="stable")
-    members = unique_rows[order]
-    counts = np.bincount(rank[first], minlength=n_groups)
-    position = np.zeros(rows.max() + 1 if rows.size else 0, dtype=np.int64)
-    position[members] = np.arange(members.size)
-    return members, np.concatenate([[0], np.cumsum(counts)]), position
-
-
-def _spread(grasps: np.ndarray, rank: np.ndarray, spacing: float) -> np.ndarray:
-    """Grasps moved right by ``rank * spacing`` pixels (a copy)."""
-    out = grasps.copy()
-    out[:, 0] += rank * spacing
-    return out
-
-
-def _paired_rotated_iou(pred: np.ndarray, truth: np.ndarray, pairs: _Pairs, budget: int) -> np.ndarray:
-    """(M,) rotated IoU of each pair, by blocks of groups.
-
-    Within a block each group is moved along x by its own offset, far enough
-    that rectangles of different groups cannot meet: one all-pairs
-    :func:`roigd.geometry.rotated_iou` call then clips only same-group pairs.
-    """
-    out = np.zeros(pairs.query.shape[0])
-    if out.size == 0:
-        return out
-    _, rank = np.unique(pairs.group, return_inverse=True)
-    n_groups = int(rank.max()) + 1
-    rows, row_start, row_pos = _sorted_members(pairs.query, rank, n_groups)
-    cols, col_start, col_pos = _sorted_members(pairs.truth, rank, n_groups)
-    pair_start = np.concatenate([[0], np.cumsum(np.bincount(rank, minlength=n_groups))])
-    row_rank = np.zeros(pred.shape[0], dtype=np.int64)
-    col_rank = np.zeros(truth.shape[0], dtype=np.int64)
-    row_rank[pairs.query], col_rank[pairs.truth] = rank, rank
-    for a, b in _block_bounds(np.diff(row_start).tolist(), np.diff(col_start).tolist(), budget):
-        r, c = rows[row_start[a]:row_start[b]], cols[col_start[a]:col_start[b]]
-        p, t = pred[r], truth[c]
-        reach = max(np.hypot(p[:, 2], p[:, 3]).max(), np.hypot(t[:, 2], t[:, 3]).max())
-        spacing = 2.0 * (max(np.abs(p[:, 0]).max(), np.abs(t[:, 0]).max()) + reach) + 1.0
-        iou = rotated_iou(_spread(p, row_rank[r] - a, spacing), _spread(t, col_rank[c] - a, spacing))
-        k = slice(pair_start[a], pair_start[b])
-        out[k] = iou[row_pos[pairs.query[k]] - row_start[a], col_pos[pairs.truth[k]] - col_start[a]]
-    return out
-
-
 def grouped_rectangle_metric(pred: np.ndarray, pred_group: np.ndarray, truth: np.ndarray, truth_group: np.ndarray,
-                             iou_threshold: float = RECT_METRIC_IOU, angle_threshold: float = RECT_METRIC_ANGLE,
-                             block_pairs: int = CHUNK_PAIRS) -> np.ndarray:
+                             iou_threshold: float = RECT_METRIC_IOU, angle_threshold: float = RECT_METRIC_ANGLE) -> np.ndarray:
     """(P,) bool: each predicted grasp satisfies the rectangle metric against the truth of its group.
 
     pred: (P, 5) grasps, rows of NaN for "no grasp" (False); pred_group: (P,)
@@ -207,14 +150,14 @@ def grouped_rectangle_metric(pred: np.ndarray, pred_group: np.ndarray, truth: np
     when some truth grasp of the same group has rotated IoU > ``iou_threshold``
     and an angle difference (modulo 180) < ``angle_threshold`` degrees, as in
     :func:`roigd.geometry.rectangle_metric`. The IoU is computed for the pairs
-    that pass the angle test, by blocks of about ``block_pairs`` rows x columns.
+    that pass the angle test, pair by pair.
     """
     pred = np.asarray(pred, dtype=np.float64).reshape(-1, 5)
     truth = as_grasps(truth)
     pred_group = np.where(np.all(np.isfinite(pred), axis=1), np.asarray(pred_group, dtype=np.int64).reshape(-1), -1)
     pairs = _group_pairs(pred_group, np.asarray(truth_group, dtype=np.int64).reshape(-1))
     pairs = pairs[angle_difference(pred[pairs.query, 4], truth[pairs.truth, 4]) < angle_threshold]
-    hit = _paired_rotated_iou(pred, truth, pairs, block_pairs) > iou_threshold
+    hit = paired_rotated_iou(pred[pairs.query], truth[pairs.truth]) > iou_threshold
     return np.bincount(pairs.query[hit], minlength=pred.shape[0]) > 0
 
 
@@ -228,16 +171,6 @@ def top1_correct(grasp: np.ndarray | None, truth: np.ndarray) -> bool:
     truth = as_grasps(truth)
     return bool(grouped_rectangle_metric(as_grasps(grasp)[:1], np.zeros(1, dtype=np.int64),
                                          truth, np.zeros(truth.shape[0], dtype=np.int64))[0])
-
-
-def paired_box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
-    """(M,) IoU of row pairs of boxes (M, 4): the diagonal of :func:`roigd.geometry.box_iou`."""
-    a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 4)
-    b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 4)
-    wh = np.clip(np.minimum(a[:, 2:], b[:, 2:]) - np.maximum(a[:, :2], b[:, :2]), 0.0, None)
-    inter = wh[:, 0] * wh[:, 1]
-    union = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]) + (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]) - inter
-    return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
 
 
 # ----------------------------------------------------------------------------
