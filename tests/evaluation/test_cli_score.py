@@ -130,11 +130,21 @@ def test_bad_predictions_give_one_line_and_exit_2(shared_data: Path, tmp_path: P
     assert line.startswith("roigd: error: ") and expected in line
 
 
-def test_missing_label_on_scenes_gives_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_missing_label_beside_labelled_detections_gives_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    data = vmrd_folder(tmp_path / "vmrd")
+    path = tmp_path / "p.json"
+    path.write_text('{"images": [{"image": "00001", "detections": [{"label": "mug", "score": 1, "box": [0, 0, 9, 9], '
+                    '"grasps": []}, {"score": 0.5, "grasps": []}]}]}')
+    assert "image '00001', detection 1: has no label" in run_bad(capsys, data, "vmrd", path)
+
+
+def test_class_agnostic_predictions_on_scenes_score_grasps_only(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     data = vmrd_folder(tmp_path / "vmrd")
     path = tmp_path / "p.json"
     path.write_text('{"images": [{"image": "00001", "detections": [{"score": 1, "grasps": []}]}]}')
-    assert "image '00001', detection 0: has no label" in run_bad(capsys, data, "vmrd", path)
+    assert main(["score", "--data", str(data), "--format", "vmrd", "--predictions", str(path), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert "map_grasp" not in result and "grasp_accuracy" in result
 
 
 def test_unknown_split_gives_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

@@ -119,10 +119,18 @@ def test_labels_on_single_object_data_switch_to_object_scoring() -> None:
     assert result.multi_object and result.map_grasp == 1.0 and list(result.per_class) == ["object"]
 
 
-def test_scene_detection_without_label_is_an_error() -> None:
+def test_class_agnostic_scene_predictions_score_grasps_only() -> None:
     data = scene_set()
     preds = {"s1": grasp_only("s1", [centre_grasp(300.0)])}
-    with pytest.raises(DataError, match=r"p\.json: image 's1', detection 0: has no label"):
+    result = score(data, preds, source="p.json")
+    assert not result.multi_object and "map_grasp" not in result.to_dict()
+
+
+def test_scene_detection_without_label_beside_labelled_ones_is_an_error() -> None:
+    data = scene_set()
+    preds = {i: ground_truth_predictions(data.load_annotation(i)) for i in data.ids}
+    preds["s1"] = ImagePredictions("s1", [*preds["s1"].detections, *grasp_only("s1", [centre_grasp(300.0)]).detections])
+    with pytest.raises(DataError, match=r"p\.json: image 's1', detection \d+: has no label"):
         score(data, preds, source="p.json")
 
 

@@ -2,12 +2,12 @@
 
 Two kinds of result (:meth:`ScoreResult.to_dict` holds exactly the keys that apply):
 
-- Single-object data sets (no scored image has more than one object, and no
-  prediction carries a label or box; Cornell, Jacquard): ``grasp_accuracy``,
-  ``per_image``, ``images``.
-- Otherwise (VMRD, our synthetic scenes, or predictions with labels/boxes):
-  ``grasp_accuracy``, ``map_grasp``, ``map_object``, ``per_class``,
-  ``per_image``, ``images``. Every detection then needs a label and a box.
+- Grasps only, when no prediction carries a label or box (single-object data
+  sets such as Cornell and Jacquard, or a class-agnostic grasp detector such
+  as FCGN on any data set): ``grasp_accuracy``, ``per_image``, ``images``.
+- Otherwise (predictions with labels and boxes): ``grasp_accuracy``,
+  ``map_grasp``, ``map_object``, ``per_class``, ``per_image``, ``images``.
+  Every detection then needs a label and a box.
 
 ``grasp_accuracy`` is always the rectangle-metric accuracy of the top-1 grasp:
 the first grasp of the image's highest-scoring detection, judged against all
@@ -135,7 +135,7 @@ def _detections(ids: Sequence[str], predictions: Mapping[str, ImagePredictions],
             if det.label is None or det.box is None:
                 missing = "label" if det.label is None else "box"
                 raise DataError(source, f"image {image_id!r}, detection {k}: has no {missing}; scoring objects "
-                                        "(several per image, or any prediction with a label or box) needs both")
+                                        "(when any prediction has a label or box) needs both")
             rows.append((number, det))
     nan_grasp = np.full(5, np.nan)
     return Detections(
@@ -200,8 +200,7 @@ def score(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
     annotations = [dataset.annotation(pos) for pos in bar]
     per_image = _top1(annotations, ids, predictions)
     grasp_accuracy = accuracy(per_image.values())
-    single = not _has_label_or_box(predictions) and all(len(ann.objects) <= 1 for ann in annotations)
-    if single:
+    if not _has_label_or_box(predictions):
         return ScoreResult(grasp_accuracy=grasp_accuracy, per_image=per_image, images=len(ids))
     map_grasp, map_object, per_class = _object_scores(annotations, ids, predictions, source)
     return ScoreResult(grasp_accuracy=grasp_accuracy, per_image=per_image, images=len(ids),
