@@ -1,0 +1,120 @@
+"""Numbers and a contact sheet for a synthetic data set (``roigd synth --stats / --preview``)."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from roigd.data.vmrd import VMRDDataset
+from roigd.errors import DataError
+from roigd.geometry import box_iou, grasps_to_corners
+from roigd.records import Annotation
+
+OVERLAP_IOU = 0.1
+
+
+def _has_overlap(annotation: Annotation, threshold: float = OVERLAP_IOU) -> bool:
+    if len(annotation.objects) < 2:
+        return False
+    iou = box_iou(annotation.boxes, annotation.boxes)
+    np.fill_diagonal(iou, 0.0)
+    return bool((iou >= threshold).any())
+
+
+def _summary(values: list[float]) -> dict:
+    if not values:
+        return {"mean": 0.0, "min": 0, "max": 0}
+    return {"mean": float(np.mean(values)), "min": float(np.min(values)), "max": float(np.max(values))}
+
+
+def dataset_stats(root: str | Path) -> dict:
+    """Counts over every scene of the data set at ``root``.
+
+    objects_per_scene, grasps_per_object (all objects) and
+    grasps_per_graspable_object (objects with at least one grasp) as
+    mean / min / max; categories: objects per class; overlapping_scenes:
+    scenes with two boxes of IoU >= 0.1; stacked_scenes: scenes with an
+    object lying on another (a ``father``).
+    """
+    dataset = VMRDDataset(root)
+    n_objects, per_object, per_graspable = [], [], []
+    categories: Counter = Counter()
+    overlapping = stacked = total_grasps = 0
+    splits = {}
+    for name in ("trainval", "test"):
+        try:
+            splits[name] = len(dataset.split_ids(name))
+        except DataError:
+            splits[name] = 0
+    for i in range(len(dataset)):
+        ann = dataset.annotation(i)
+        n_objects.append(len(ann.objects))
+        categories.update(ann.class_names)
+        counts = np.bincount(ann.grasp_owner, minlength=len(ann.objects)) if ann.objects else np.zeros(0)
+        per_object.extend(counts.tolist())
+        per_graspable.extend(c for c in counts.tolist() if c > 0)
+        total_grasps += int(ann.grasps.shape[0])
+        overlapping += _has_overlap(ann)
+        stacked += any(o.parents for o in ann.objects)
+    scenes = len(dataset)
+    return {
+        "root": str(root),
+        "scenes": scenes,
+        "splits": splits,
+        "objects": int(sum(n_objects)),
+        "objects_per_scene": _summary(n_objects),
+        "categories": dict(sorted(categories.items())),
+        "grasps": total_grasps,
+        "grasps_per_object": _summary(per_object),
+        "grasps_per_graspable_object": _summary(per_graspable),
+        "graspable_share": len(per_graspable) / max(len(per_object), 1),
+        "overlapping_scenes": overlapping,
+        "overlapping_share": overlapping / max(scenes, 1),
+        "stacked_scenes": stacked,
+        "stacked_share": stacked / max(scenes, 1),
+    }
+
+
+def draw_preview(root: str | Path, path: str | Path, count: int = 12, columns: int = 4) -> Path:
+    """Contact sheet PNG of the first ``count`` scenes: boxes and grasps coloured by owner.
+
+    Grasps are drawn with their opening edges (where the fingers are) thick
+    and their jaw edges thin.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from roigd.fileio import atomic_open
+
+    dataset = VMRDDataset(root)
+    n = min(count, len(dataset))
+    columns = max(1, min(columns, n))
+    rows = max(1, -(-n // columns))
+    fig, axes = plt.subplots(rows, columns, figsize=(4 * columns, 3.2 * rows), squeeze=False)
+    palette = plt.get_cmap("tab10")
+    for ax in axes.ravel():
+        ax.axis("off")
+    for k in range(n):
+        sample = dataset[k]
+        ax = axes.ravel()[k]
+        ax.imshow(sample.image)
+        ax.set_title(sample.image_id, fontsize=8)
+        for pos, obj in enumerate(sample.objects):
+            colour = palette(pos % 10)
+            x1, y1, x2, y2 = obj.box
+            ax.add_patch(plt.Rectangle((x1 - 0.5, y1 - 0.5), x2 - x1 + 1, y2 - y1 + 1, fill=False,
+                                       edgecolor=colour, linewidth=1.2))
+            ax.text(x1, y1 - 2, f"{obj.index}:{obj.name}", color=colour, fontsize=6)
+            for c in grasps_to_corners(sample.annotation.grasps_of(pos)):
+                for a, b, width in ((0, 1, 0.6), (1, 2, 2.0), (2, 3, 0.6), (3, 0, 2.0)):
+                    ax.plot([c[a, 0], c[b, 0]], [c[a, 1], c[b, 1]], color=colour, linewidth=width)
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_open(path, "wb") as handle:
+        fig.savefig(handle, format="png", dpi=110)
+    plt.close(fig)
+    return path
