@@ -1,0 +1,90 @@
+"""``roigd bench``: milliseconds per image of ROI-GD, Faster R-CNN, FCGN and the cascade."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from tqdm import tqdm
+
+from roigd.cli.output import emit_json, format_table
+from roigd.errors import UsageError
+from roigd.model.config import BACKBONES, NORM_LAYERS, OBJECT_HEADS
+from roigd.train.presets import PRESETS, get_preset
+
+
+def register(subparsers) -> None:
+    """Add the ``bench`` subcommand."""
+    parser = subparsers.add_parser(
+        "bench", help="time ROI-GD, Faster R-CNN, FCGN and the cascade on one input",
+        description="Time the four networks (random weights, one model config: same backbone, object head "
+                    "and proposals) on one random image; print milliseconds per image and the ratios.")
+    parser.add_argument("--size", default="640x480", help="input size WxH in pixels (default 640x480)")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default=None,
+                        help="start from a training preset's model config (default: ResNet-18, light "
+                             "object head, 100 proposals, no resizing)")
+    parser.add_argument("--backbone", choices=BACKBONES, default=None)
+    parser.add_argument("--object-head", choices=OBJECT_HEADS, default=None,
+                        help="object head of the detector in ROI-GD and the cascade")
+    parser.add_argument("--proposals", type=int, default=None, help="RPN proposals kept at test time")
+    parser.add_argument("--grasp-channels", type=int, default=None,
+                        help="width of the grasp head in ROI-GD and FCGN")
+    parser.add_argument("--norm", choices=NORM_LAYERS, default=None, help="normalisation layers")
+    parser.add_argument("--min-size", type=int, default=None, help="resize the shorter side to this")
+    parser.add_argument("--max-size", type=int, default=None, help="longest side after resizing")
+    parser.add_argument("--objects", type=int, default=10,
+                        help="detections kept per image, i.e. ROIs the grasp head runs on (default 10)")
+    parser.add_argument("--runs", type=int, default=5, help="timed runs per model (median reported)")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.set_defaults(func=run)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"640x480"`` -> (640, 480) (width, height); UsageError otherwise."""
+    parts = text.lower().split("x")
+    try:
+        width, height = (int(p) for p in parts)
+    except ValueError:
+        raise UsageError(f"--size must look like 640x480 (WxH), got {text!r}") from None
+    if width < 32 or height < 32:
+        raise UsageError(f"--size must be at least 32x32, got {text!r}")
+    return width, height
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark and print a table (or JSON)."""
+    from roigd.model.bench import BenchSettings, run_benchmark
+
+    width, height = parse_size(args.size)
+    for name in ("proposals", "objects", "runs", "threads", "min_size", "max_size", "grasp_channels"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
+            raise UsageError(f"--{name.replace('_', '-')} must be >= 1")
+    settings = BenchSettings(width=width, height=height,
+                             base=get_preset(args.preset).model if args.preset else None,
+                             backbone=args.backbone, object_head=args.object_head, proposals=args.proposals,
+                             grasp_channels=args.grasp_channels, norm_layer=args.norm,
+                             min_size=args.min_size, max_size=args.max_size, objects=args.objects,
+                             runs=args.runs, threads=args.threads, seed=args.seed)
+    with tqdm(total=settings.warmup + settings.runs, desc="bench rounds", file=sys.stderr) as bar:
+        result = run_benchmark(settings, progress=bar.update)
+    if args.json:
+        emit_json(result.to_dict())
+    else:
+        print(_report(result))
+    return 0
+
+
+def _report(result: BenchResult) -> str:
+    rows = [[kind, ms, result.min_ms[kind], result.cpu_ms[kind], result.gflops[kind], 1000.0 / ms]
+            for kind, ms in result.ms.items()]
+    info = result.to_dict()
+    lines = [format_table(["model", "ms/image (median)", "ms/image (min)", "CPU ms/image", "GFLOP", "images/s"],
+                          rows), "",
+             format_table(["ratio", "value"], [[k, v] for k, v in result.ratios.items()]), "",
+             f"{info['size']} input (network {info['network_input']}), {info['backbone']}, "
+             f"{info['object_head']} object head, {info['proposals']} proposals, grasp head width "
+             f"{info['grasp_head_channels'] or 'C4'}, {info['norm_layer']}; grasp head on {result.grasp_rois} "
+             f"kept ROIs; {info['threads']} threads, median of {info['runs']} runs"]
+    return "\n".join(lines)

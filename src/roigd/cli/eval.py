@@ -1,0 +1,45 @@
+"""``roigd eval``: run a trained network on a split, write its predictions, print the scores."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from roigd.cli.output import emit_json
+from roigd.cli.score import format_result
+from roigd.data.registry import FORMATS, open_dataset
+
+DEFAULT_EVAL_SPLIT = {"vmrd": "test", "cornell": "iw-0-test", "jacquard": "iw-0-test"}
+"""The split evaluated when none is named."""
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "eval", help="evaluate a checkpoint on a data set (grasp accuracy, mAP with grasp)",
+        description="Run a trained network on a split of a data set, write the predictions file that "
+                    "`roigd score` reads, and print the same scores `roigd score` gives for it.")
+    parser.add_argument("--checkpoint", type=Path, help="checkpoint file (default: the shipped default model)")
+    parser.add_argument("--data", required=True, type=Path, help="data set folder")
+    parser.add_argument("--format", required=True, choices=sorted(FORMATS), help="data set format")
+    parser.add_argument("--split", help="split to evaluate (default: test for vmrd, iw-0-test otherwise; "
+                                        "'all' for every image)")
+    parser.add_argument("--predictions", type=Path, help="write the predictions JSON here")
+    parser.add_argument("--batch-size", type=int, default=1, help="images per forward pass (default: 1)")
+    parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device (default: cpu)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from roigd.train.evaluate import EvalRequest, evaluate
+
+    dataset = open_dataset(args.data, args.format, split=None)
+    split = args.split or DEFAULT_EVAL_SPLIT.get(args.format, "all")
+    request = EvalRequest(checkpoint=args.checkpoint, split=split, predictions_path=args.predictions,
+                          batch_size=args.batch_size, device=args.device)
+    result = evaluate(dataset, request)
+    if args.json:
+        emit_json(result.score.to_dict())
+    else:
+        print(format_result(result.score))
+    return 0

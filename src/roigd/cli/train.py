@@ -1,0 +1,96 @@
+"""``roigd train``: train ROI-GD or a baseline on a data set (also under torchrun)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from roigd.cli.output import emit_json, format_table
+from roigd.data.registry import FORMATS
+from roigd.model.config import BACKBONES, INPUT_MODES, MODEL_KINDS
+from roigd.train.presets import PRESETS
+
+_TRAIN_FIELDS = {"steps": "steps", "epochs": "epochs", "batch_size": "batch_size", "micro_batch": "micro_batch",
+                 "lr": "lr", "seed": "seed", "workers": "workers", "val_every": "val_every",
+                 "val_max_images": "val_max_images", "checkpoint_every": "checkpoint_every",
+                 "log_every": "log_every", "warmup_steps": "warmup_steps"}
+_MODEL_FIELDS = {"backbone": "backbone", "input_mode": "input_mode", "min_size": "min_size",
+                 "max_size": "max_size"}
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "train", help="train a network (roigd, fcgn, faster-rcnn, cascade)",
+        description="Train a network on a data set into a run folder (run.json, log.csv, curves.png, "
+                    "latest.pt, best.pt). Start from a preset and change single settings; --resume "
+                    "continues a stopped run exactly. Under `torchrun --nproc_per_node N` the batch is "
+                    "shared over N processes (DDP: gloo on CPU, nccl on GPU).")
+    parser.add_argument("--data", required=True, type=Path, help="data set folder")
+    parser.add_argument("--format", required=True, choices=sorted(FORMATS), help="data set format")
+    parser.add_argument("--model", choices=MODEL_KINDS, help="network (default: roigd)")
+    parser.add_argument("--out", required=True, type=Path, help="run folder")
+    parser.add_argument("--preset", choices=sorted(PRESETS), help="settings to start from (default: synth)")
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out from latest.pt")
+    parser.add_argument("--split", help="training split (default: trainval for vmrd, iw-0-train otherwise)")
+    parser.add_argument("--val-split", help="validation split (default: no validation)")
+    parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device (default: cpu)")
+    parser.add_argument("--steps", type=int, help="optimiser steps of the whole run")
+    parser.add_argument("--epochs", type=float, help="epochs of the whole run (replaces --steps)")
+    parser.add_argument("--batch-size", type=int, help="images per step over all processes")
+    parser.add_argument("--micro-batch", type=int, help="images per forward pass (gradients averaged)")
+    parser.add_argument("--lr", type=float, help="base learning rate")
+    parser.add_argument("--warmup-steps", type=int, help="steps of linear learning-rate warm-up")
+    parser.add_argument("--seed", type=int, help="random seed")
+    parser.add_argument("--workers", type=int, help="data-loading processes per training process")
+    parser.add_argument("--val-every", type=int, help="validate every N steps (0: only at the end)")
+    parser.add_argument("--val-max-images", type=int, help="validate on at most this many images")
+    parser.add_argument("--checkpoint-every", type=int, help="write latest.pt every N steps")
+    parser.add_argument("--log-every", type=int, help="add a CSV row every N steps")
+    parser.add_argument("--no-augment", action="store_true", help="no photometric, flip or rotation changes")
+    parser.add_argument("--no-val-score", action="store_true", help="validate by loss only (no scoring)")
+    parser.add_argument("--agnostic-labels", action="store_true",
+                        help="one class 'object' for every object (single-object data sets)")
+    parser.add_argument("--backbone", choices=BACKBONES, help="ResNet depth")
+    parser.add_argument("--weights", help="backbone weights: none, imagenet (needs the internet once) or a file")
+    parser.add_argument("--input-mode", choices=INPUT_MODES, help="rgb, rgd or rgbd")
+    parser.add_argument("--min-size", type=int, help="shorter input side in pixels")
+    parser.add_argument("--max-size", type=int, help="longest input side in pixels")
+    parser.add_argument("--json", action="store_true", help="print one JSON object with the result")
+    parser.set_defaults(func=run)
+
+
+def _changes(args: argparse.Namespace) -> tuple[dict, dict]:
+    train = {field: getattr(args, arg) for arg, field in _TRAIN_FIELDS.items() if getattr(args, arg) is not None}
+    if args.no_augment:
+        train["augment"] = None
+    if args.no_val_score:
+        train["val_score"] = False
+    if args.agnostic_labels:
+        train["agnostic_labels"] = True
+    model = {field: getattr(args, arg) for arg, field in _MODEL_FIELDS.items() if getattr(args, arg) is not None}
+    if args.weights is not None:
+        model["weights"] = None if args.weights.lower() == "none" else args.weights
+    return model, train
+
+
+def run(args: argparse.Namespace) -> int:
+    from roigd.train.distributed import context_from_env
+    from roigd.train.session import TrainRequest, run_training
+
+    model_changes, train_changes = _changes(args)
+    request = TrainRequest(data=args.data, fmt=args.format, out=args.out, model_kind=args.model,
+                           preset=args.preset, resume=args.resume, split=args.split, val_split=args.val_split,
+                           device=args.device, model_changes=model_changes, train_changes=train_changes)
+    result = run_training(request)
+    if not context_from_env().is_main:
+        return 0
+    summary = {"run": str(result.run_dir), "step": result.step, "total_steps": result.total_steps,
+               "images_per_s": result.images_per_s, "best_metric": result.best_metric,
+               "best_step": result.best_step, "validation": result.last_validation}
+    if args.json:
+        emit_json(summary)
+    else:
+        rows = [[k, v] for k, v in summary.items() if k != "validation"]
+        rows += [[k, v] for k, v in result.last_validation.items()]
+        print(format_table(["", "value"], rows))
+    return 0

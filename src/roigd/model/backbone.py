@@ -1,0 +1,115 @@
+"""ResNet backbones cut at C4 (stride 16), with their C5 stage for the object head.
+
+``build_resnet(config)`` returns a :class:`ResNetParts`: ``body`` maps a
+batch (B, C, H, W) to C4 features (B, c4_channels, H/16, W/16); ``res5`` is the
+ResNet's ``layer4`` (C5 weights where weights were loaded), used by the
+``res5`` object head; ``block`` is the residual block class of that depth
+(BasicBlock for 18/34, Bottleneck for 50/101), used by the grasp head.
+
+Weights: ``None`` (random), ``"imagenet"`` through torchvision's weights API
+(``ResNet18_Weights.DEFAULT`` ...; downloads once, so it needs the internet),
+or a path to a torchvision ResNet state dict loaded with ``weights_only=True``.
+For ``rgbd`` input the first convolution is widened to 4 channels after the
+weights are loaded; the depth filter starts as the mean of the RGB filters.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import nn
+from torchvision import models
+from torchvision.models.resnet import BasicBlock, Bottleneck
+from torchvision.ops.misc import FrozenBatchNorm2d
+
+from roigd.errors import UsageError
+from roigd.model.config import ModelConfig
+
+_RESNETS = {
+    "resnet18": (models.resnet18, models.ResNet18_Weights),
+    "resnet34": (models.resnet34, models.ResNet34_Weights),
+    "resnet50": (models.resnet50, models.ResNet50_Weights),
+    "resnet101": (models.resnet101, models.ResNet101_Weights),
+}
+
+GN_GROUPS = 32
+
+
+@dataclass
+class ResNetParts:
+    """The pieces of one ResNet: C4 body, C5 stage, channel counts, block type."""
+
+    body: nn.Sequential
+    res5: nn.Sequential
+    c4_channels: int
+    c5_channels: int
+    block: type[nn.Module]
+
+
+def norm_layer_factory(kind: str) -> Callable[[int], nn.Module]:
+    """Normalisation layer constructor for ``kind`` in frozen_bn / bn / gn."""
+    if kind == "frozen_bn":
+        return FrozenBatchNorm2d
+    if kind == "bn":
+        return nn.BatchNorm2d
+    if kind == "gn":
+        return lambda channels: nn.GroupNorm(min(GN_GROUPS, channels), channels)
+    raise UsageError(f"unknown norm layer {kind!r}")
+
+
+def build_resnet(config: ModelConfig, load_weights: bool = True) -> ResNetParts:
+    """ResNet of ``config.backbone`` split at C4, weights and input mode applied.
+
+    ``load_weights=False`` builds the same architecture (norm layers, frozen
+    stages) without reading ``config.weights``: for loading a checkpoint.
+    """
+    constructor, _ = _RESNETS[config.backbone]
+    resnet = constructor(weights=None, norm_layer=norm_layer_factory(config.resolved_norm_layer))
+    if config.weights is not None and load_weights:
+        resnet.load_state_dict(_load_weights(config))
+    if config.input_mode == "rgbd":
+        resnet.conv1 = _widen_first_conv(resnet.conv1, config.input_channels)
+    stages = [nn.Sequential(resnet.conv1, resnet.bn1, resnet.relu, resnet.maxpool),
+              resnet.layer1, resnet.layer2, resnet.layer3]
+    if config.weights is not None:
+        for stage in stages[: 1 + config.frozen_stages]:
+            stage.requires_grad_(False)
+    block = BasicBlock if config.backbone in ("resnet18", "resnet34") else Bottleneck
+    c4 = 256 * block.expansion
+    return ResNetParts(body=nn.Sequential(*stages), res5=resnet.layer4,
+                       c4_channels=c4, c5_channels=2 * c4, block=block)
+
+
+def _load_weights(config: ModelConfig) -> dict[str, torch.Tensor]:
+    """State dict of an ImageNet ResNet: torchvision's weights API or a file."""
+    _, weights_enum = _RESNETS[config.backbone]
+    if config.weights == "imagenet":
+        try:
+            return weights_enum.DEFAULT.get_state_dict(progress=False)
+        except (OSError, RuntimeError) as exc:
+            raise UsageError(f"could not fetch ImageNet weights for {config.backbone} ({exc}); "
+                             "pass a weights file instead") from exc
+    path = Path(config.weights)
+    if not path.is_file():
+        raise UsageError(f"weights file not found: {path}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for a bad file
+        raise UsageError(f"{path}: not a readable state dict ({exc})") from exc
+    if not isinstance(state, dict):
+        raise UsageError(f"{path}: expected a ResNet state dict, got {type(state).__name__}")
+    return state
+
+
+def _widen_first_conv(conv: nn.Conv2d, in_channels: int) -> nn.Conv2d:
+    """A copy of ``conv`` taking ``in_channels`` inputs; extra filters = mean of RGB."""
+    wide = nn.Conv2d(in_channels, conv.out_channels, kernel_size=conv.kernel_size,
+                     stride=conv.stride, padding=conv.padding, bias=conv.bias is not None)
+    with torch.no_grad():
+        weight = conv.weight
+        extra = weight.mean(dim=1, keepdim=True).expand(-1, in_channels - weight.shape[1], -1, -1)
+        wide.weight.copy_(torch.cat([weight, extra], dim=1))
+    return wide

@@ -1,0 +1,194 @@
+"""Inference timing of ROI-GD, Faster R-CNN, FCGN and the cascade on one input.
+
+All four networks are built from one :class:`~roigd.model.config.ModelConfig`
+(same backbone, input size, object head and test-time proposals), so the
+detector inside ROI-GD and inside the cascade is the same. Weights are
+random (``config.weights`` is not read): timings do not depend on them,
+except through how many detections survive NMS. To make the grasp head run on a realistic number of kept ROIs,
+the benchmark sets the score threshold to 0 and ``detections_per_img`` to
+``objects`` (objects in a scene), and reports how many ROIs the grasp head
+actually ran on.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+from torch.utils.flop_counter import FlopCounterMode
+
+from roigd.model.config import ModelConfig
+from roigd.model.factory import MODEL_KINDS, build_model
+
+
+@dataclass(frozen=True)
+class BenchSettings:
+    """What to time.
+
+    width, height: input image size in px.
+    base: the model config to start from (e.g. a training preset's); None:
+        the CPU sanity set-up (ResNet-18, light object head, 100 test
+        proposals, no resizing of the input).
+    backbone, object_head, proposals (RPN test proposals), grasp_channels
+        (``grasp_head_channels``), norm_layer, min_size, max_size: override
+        the base config's field where not None. A base meant for pretrained
+        weights (frozen batch norm) is timed with GroupNorm unless
+        ``norm_layer`` says otherwise: with random weights frozen batch norm
+        is the identity and deep ResNets' activations grow without bound,
+        which leaves no realistic detections.
+    objects: detections kept per image (the grasp head's ROI count).
+    num_classes: foreground classes of the object head.
+    runs: timed runs per model (median reported), after ``warmup`` untimed ones.
+    threads: torch intra-op threads.
+    seed: seeds the weights and the random input.
+    """
+
+    width: int = 640
+    height: int = 480
+    base: ModelConfig | None = None
+    backbone: str | None = None
+    object_head: str | None = None
+    proposals: int | None = None
+    grasp_channels: int | None = None
+    norm_layer: str | None = None
+    min_size: int | None = None
+    max_size: int | None = None
+    objects: int = 10
+    num_classes: int = 10
+    runs: int = 5
+    warmup: int = 1
+    threads: int = 2
+    seed: int = 0
+
+    def model_config(self) -> ModelConfig:
+        """The one config all four networks are built from."""
+        base = self.base or ModelConfig(backbone="resnet18", object_head="light", rpn_post_nms_top_n_test=100,
+                                        rpn_pre_nms_top_n_test=1000, min_size=min(self.width, self.height),
+                                        max_size=max(self.width, self.height))
+        overrides = {"backbone": self.backbone, "object_head": self.object_head,
+                     "rpn_post_nms_top_n_test": self.proposals, "grasp_head_channels": self.grasp_channels,
+                     "norm_layer": self.norm_layer, "min_size": self.min_size, "max_size": self.max_size}
+        changes = {name: value for name, value in overrides.items() if value is not None}
+        if self.norm_layer is None and base.resolved_norm_layer == "frozen_bn":
+            changes["norm_layer"] = "gn"
+        return base.replace(**changes, box_score_thresh=0.0, detections_per_img=self.objects)
+
+
+@dataclass
+class BenchResult:
+    """Milliseconds per image of each model, ratios and what the grasp head saw.
+
+    ms: median wall-clock time over the timed runs; min_ms: the fastest run;
+    cpu_ms: median process CPU time (all threads; with one thread it is
+    disturbed far less by other processes than wall-clock time); gflops:
+    floating-point operations of one call counted by torch's
+    ``FlopCounterMode`` (convolutions and matrix products; RoIAlign and NMS
+    are not counted), independent of the machine's load. ratios: of ``ms``;
+    keys ending ``_min`` / ``_cpu`` / ``_gflops``: of those.
+    """
+
+    ms: dict[str, float]
+    min_ms: dict[str, float]
+    cpu_ms: dict[str, float]
+    gflops: dict[str, float]
+    ratios: dict[str, float]
+    grasp_rois: int
+    settings: BenchSettings
+    runs_ms: dict[str, list[float]] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """Flat JSON object: ``roigd``, ``faster-rcnn``, ``fcgn``, ``cascade`` (ms), ``ratios``, ..."""
+        s, config = self.settings, self.settings.model_config()
+        return {**self.ms, "ratios": self.ratios, "min_ms": self.min_ms, "cpu_ms": self.cpu_ms,
+                "gflops": self.gflops, "grasp_rois": self.grasp_rois, "size": f"{s.width}x{s.height}",
+                "network_input": f"min {config.min_size} / max {config.max_size}", "backbone": config.backbone,
+                "object_head": config.object_head, "proposals": config.rpn_post_nms_top_n_test,
+                "grasp_head_channels": config.grasp_head_channels, "norm_layer": config.resolved_norm_layer,
+                "objects": s.objects, "threads": s.threads, "runs": s.runs, "runs_ms": self.runs_ms}
+
+
+def run_benchmark(settings: BenchSettings, progress: Callable[[], None] | None = None) -> BenchResult:
+    """Time every model of ``MODEL_KINDS`` on the same random input.
+
+    ``progress`` is called after each round (``warmup + runs`` rounds).
+
+    Runs are interleaved (one call of each model per round) so that load from
+    other processes on a shared machine spreads over all models alike.
+    """
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(settings.threads)
+    try:
+        generator = torch.Generator().manual_seed(settings.seed)
+        image = torch.rand((3, settings.height, settings.width), generator=generator)
+        models = _build_models(settings)
+        gflops = {kind: _count_gflops(model, image) for kind, model in models.items()}
+        counter = _RoiCounter(models["roigd"].grasp_head)
+        wall: dict[str, list[float]] = {kind: [] for kind in models}
+        cpu: dict[str, list[float]] = {kind: [] for kind in models}
+        with torch.inference_mode():
+            for round_index in range(settings.warmup + settings.runs):
+                for kind, model in models.items():
+                    wall_ms, cpu_ms = _time_call(model, image)
+                    if round_index >= settings.warmup:
+                        wall[kind].append(wall_ms)
+                        cpu[kind].append(cpu_ms)
+                if progress is not None:
+                    progress()
+        grasp_rois = counter.close()
+    finally:
+        torch.set_num_threads(previous_threads)
+    ms = {kind: statistics.median(values) for kind, values in wall.items()}
+    min_ms = {kind: min(values) for kind, values in wall.items()}
+    cpu_ms = {kind: statistics.median(values) for kind, values in cpu.items()}
+    ratios = {**_ratios(ms, ""), **_ratios(min_ms, "_min"), **_ratios(cpu_ms, "_cpu"),
+              **_ratios(gflops, "_gflops")}
+    return BenchResult(ms=ms, min_ms=min_ms, cpu_ms=cpu_ms, gflops=gflops, ratios=ratios, grasp_rois=grasp_rois,
+                       settings=settings, runs_ms=wall)
+
+
+def _ratios(ms: dict[str, float], suffix: str) -> dict[str, float]:
+    return {f"roigd/faster-rcnn{suffix}": ms["roigd"] / ms["faster-rcnn"],
+            f"roigd/cascade{suffix}": ms["roigd"] / ms["cascade"]}
+
+
+def _build_models(settings: BenchSettings) -> dict[str, nn.Module]:
+    """The four networks in eval mode, seeded, from one config (backbone weights not read)."""
+    config = settings.model_config()
+    models = {}
+    for kind in MODEL_KINDS:
+        torch.manual_seed(settings.seed)
+        models[kind] = build_model(kind, settings.num_classes, config, load_weights=False).eval()
+    return models
+
+
+def _count_gflops(model: nn.Module, image: torch.Tensor) -> float:
+    """Floating-point operations (1e9) of one call on one image."""
+    with torch.inference_mode(), FlopCounterMode(display=False) as counter:
+        model([image])
+    return counter.get_total_flops() / 1e9
+
+
+def _time_call(model: nn.Module, image: torch.Tensor) -> tuple[float, float]:
+    """Wall-clock and process-CPU milliseconds of one call on one image."""
+    start, start_cpu = time.perf_counter(), time.process_time()
+    model([image])
+    return 1000.0 * (time.perf_counter() - start), 1000.0 * (time.process_time() - start_cpu)
+
+
+class _RoiCounter:
+    """Records the ROI count of the last call of a module (its input's first dimension)."""
+
+    def __init__(self, module: nn.Module) -> None:
+        self.last = 0
+        self._handle = module.register_forward_pre_hook(self._hook)
+
+    def _hook(self, _module: nn.Module, inputs: tuple) -> None:
+        self.last = int(inputs[0].shape[0])
+
+    def close(self) -> int:
+        self._handle.remove()
+        return self.last

@@ -1,0 +1,64 @@
+"""The paper's baseline: Faster R-CNN for objects, FCGN for grasps, grasps assigned by distance.
+
+Two networks, two backbone passes. Each detected object takes, among FCGN's
+grasps with graspable score > ``cascade_grasp_thresh`` (0.25), the one whose
+centre is closest to the object's box centre (``docs/method.md``, Baseline).
+``grasps`` (N, K, 5) lists the K = min(``grasp_top_k``, M) closest such grasps,
+closest first (so the top-1 grasp is the paper's choice), ``grasp_scores``
+(N, K) their FCGN scores; with no grasp above the threshold K is 0.
+
+Shape shorthand: N objects, M candidate grasps of an image, K grasps kept.
+
+Training trains both parts on the same batch: the losses are the detector's
+prefixed ``det_`` and FCGN's prefixed ``fcgn_``; their sum is the total.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from roigd.model.config import ModelConfig
+from roigd.model.faster_rcnn import FasterRCNNDetector
+from roigd.model.fcgn import FCGN
+
+
+class Cascade(nn.Module):
+    """Faster R-CNN (``detector``) + FCGN (``grasper``) for ``num_classes`` foreground classes."""
+
+    kind = "cascade"
+
+    def __init__(self, num_classes: int, config: ModelConfig, load_weights: bool = True) -> None:
+        super().__init__()
+        self.num_classes = num_classes
+        self.config = config
+        self.detector = FasterRCNNDetector(num_classes, config, load_weights)
+        self.grasper = FCGN(num_classes, config, load_weights)
+
+    def forward(self, images: list[Tensor], targets: list[dict[str, Tensor]] | None = None):
+        """Prefixed losses of both parts (training) or detections with assigned grasps (eval)."""
+        if self.training:
+            det = self.detector(images, targets)
+            fcgn = self.grasper(images, targets)
+            return {**{f"det_{k}": v for k, v in det.items()}, **{f"fcgn_{k}": v for k, v in fcgn.items()}}
+        detections = self.detector(images)
+        candidates = self.grasper.all_grasps(images, score_thresh=self.config.cascade_grasp_thresh)
+        out = []
+        for det, found in zip(detections, candidates):
+            grasps, scores = assign_closest_grasps(det["boxes"], found.grasps, found.scores,
+                                                   self.config.grasp_top_k)
+            out.append({**det, "grasps": grasps, "grasp_scores": scores})
+        return out
+
+
+def assign_closest_grasps(boxes: Tensor, grasps: Tensor, scores: Tensor, top_k: int) -> tuple[Tensor, Tensor]:
+    """For boxes (N, 4) the ``top_k`` grasps of (M, 5) whose centres are closest to each box centre.
+
+    Returns grasps (N, K, 5) and their scores (N, K), closest first, with
+    K = min(top_k, M); ties go to the earlier (higher-scored) candidate.
+    """
+    k = min(int(top_k), grasps.shape[0])
+    centres = (boxes[:, :2] + boxes[:, 2:]) / 2.0
+    distance = torch.cdist(centres, grasps[:, :2].to(centres.dtype)) if k else centres.new_zeros((boxes.shape[0], 0))
+    order = torch.sort(distance, dim=1, stable=True).indices[:, :k]
+    return grasps[order], scores[order]

@@ -1,0 +1,218 @@
+"""Hyper-parameters of the networks (ROI-GD, FCGN, Faster R-CNN, cascade).
+
+One frozen dataclass, :class:`ModelConfig`, holds every setting the networks
+read; nothing in ``roigd.model`` reads a global. Defaults follow
+``docs/method.md`` (the paper and the authors' code, VMRD settings) except
+where a field says otherwise. Units: pixels are pixels of the *resized*
+network input unless a field says "original image"; angles are degrees in
+:mod:`roigd.geometry`'s convention.
+
+``to_dict()`` / ``from_dict()`` round-trip through plain JSON-able values, so
+checkpoints store the config next to the state dict.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+from roigd.errors import UsageError
+
+MODEL_KINDS = ("roigd", "fcgn", "faster-rcnn", "cascade")
+BACKBONES = ("resnet18", "resnet34", "resnet50", "resnet101")
+INPUT_MODES = ("rgb", "rgd", "rgbd")
+OBJECT_HEADS = ("res5", "light")
+NORM_LAYERS = ("auto", "frozen_bn", "bn", "gn")
+
+#: ImageNet statistics of the RGB channels (torchvision's).
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Every hyper-parameter of the four networks, with the paper's defaults.
+
+    Backbone and input
+        backbone: ResNet depth, one of ``BACKBONES`` (the paper: resnet101).
+        weights: ``None`` (random init), ``"imagenet"`` (torchvision's weights
+            API, needs the internet once) or a path to a torchvision ResNet
+            state dict (``torch.save(resnet.state_dict())``).
+        input_mode: ``"rgb"``; ``"rgd"`` (R, G and standardised depth in place
+            of B, the Jacquard convention); ``"rgbd"`` (4 channels, the first
+            convolution widened). Depth is read from image channel 3 (metres,
+            0 where missing) and standardised per image over valid pixels.
+        norm_layer: ``"frozen_bn"`` (torchvision detection default, for
+            pretrained weights), ``"bn"``, ``"gn"`` (GroupNorm, 32 groups;
+            trains from scratch with small batches) or ``"auto"``: frozen_bn
+            with weights, gn without.
+        frozen_stages: with weights, stem + this many ResNet stages get no
+            gradient (authors' code: 1). Ignored without weights.
+        min_size, max_size: resize so the shorter side is ``min_size`` px
+            unless the longer would pass ``max_size`` (torchvision's rule).
+        size_divisible: batched inputs are zero-padded to a multiple of this.
+        image_mean, image_std: normalisation of the RGB channels.
+
+    RPN (torchvision's, on C4, stride 16)
+        rpn_anchor_sizes: anchor sides in px (scales 8, 16, 32 x 16 px).
+        rpn_aspect_ratios: anchor height / width ratios.
+        rpn_pre_nms_top_n_train / _test, rpn_post_nms_top_n_train / _test:
+            proposals kept before / after the RPN's NMS, per image.
+        rpn_nms_thresh, rpn_fg_iou_thresh, rpn_bg_iou_thresh: IoU thresholds.
+        rpn_batch_size_per_image, rpn_positive_fraction: anchor sampling.
+
+    Object head
+        roi_size: RoIAlign output grid (``roi_size x roi_size``) for both heads.
+        roi_sampling_ratio: RoIAlign samples per bin side.
+        object_head: ``"res5"`` (next ResNet stage, from C5 weights where they
+            exist) or ``"light"`` (1x1 conv to ``light_channels`` + two fully
+            connected layers of ``light_representation``; for CPUs).
+        roi_batch_size_per_image, roi_positive_fraction: ROI sampling in
+            training (256 / 0.25 on VMRD); ground-truth boxes are added.
+        roi_fg_iou_thresh, roi_bg_iou_thresh: ROI labelling thresholds; an ROI
+            with IoU >= ``roi_fg_iou_thresh`` (0.5) also gets grasp targets.
+        box_score_thresh: per-class score below which detections are dropped.
+        box_nms_thresh: per-class NMS IoU (0.3 in the authors' code).
+        detections_per_img: at most this many objects per image.
+
+    Grasp head (ROI-GD and FCGN)
+        grasp_anchor_size: side of the square oriented anchors in px (12).
+        grasp_angles: k, anchors per cell; angles -90 + (i + 0.5) 180/k.
+        grasp_positive_angle: an anchor is positive for a grasp when their
+            angle difference (mod 180) is <= this (degrees); ``None`` = 90/k.
+        grasp_hard_negative_ratio: mined negatives per positive (3).
+        grasp_loss_weight: weight of the ROI-averaged grasp loss (1.0 VMRD,
+            0.2 Cornell/Jacquard).
+        grasp_reg_weight: beta, the weight of the grasp smooth-L1 (10).
+        grasp_target_std: all five grasp targets are divided by this (0.4).
+        grasp_top_k: grasps returned per object, best first.
+        grasp_residual_blocks: residual blocks of the grasp head (3).
+        grasp_head_channels: width of those blocks; ``None`` = the C4 width
+            (256 for ResNet-18/34, 1024 for 50/101, as in the paper). A
+            narrower head (e.g. 128) is a CPU option; it applies to FCGN too.
+
+    FCGN and the cascade
+        fcgn_top_k: grasps FCGN returns per image, best first.
+        cascade_grasp_thresh: the cascade keeps FCGN grasps with a graspable
+            score above this (0.25) and gives each object the closest.
+    """
+
+    backbone: str = "resnet101"
+    weights: str | None = None
+    input_mode: str = "rgb"
+    norm_layer: str = "auto"
+    frozen_stages: int = 1
+    min_size: int = 600
+    max_size: int = 1000
+    size_divisible: int = 32
+    image_mean: tuple[float, float, float] = IMAGENET_MEAN
+    image_std: tuple[float, float, float] = IMAGENET_STD
+
+    rpn_anchor_sizes: tuple[int, ...] = (128, 256, 512)
+    rpn_aspect_ratios: tuple[float, ...] = (0.5, 1.0, 2.0)
+    rpn_pre_nms_top_n_train: int = 12000
+    rpn_post_nms_top_n_train: int = 2000
+    rpn_pre_nms_top_n_test: int = 6000
+    rpn_post_nms_top_n_test: int = 300
+    rpn_nms_thresh: float = 0.7
+    rpn_fg_iou_thresh: float = 0.7
+    rpn_bg_iou_thresh: float = 0.3
+    rpn_batch_size_per_image: int = 256
+    rpn_positive_fraction: float = 0.5
+
+    roi_size: int = 7
+    roi_sampling_ratio: int = 2
+    object_head: str = "res5"
+    light_channels: int = 128
+    light_representation: int = 256
+    roi_batch_size_per_image: int = 256
+    roi_positive_fraction: float = 0.25
+    roi_fg_iou_thresh: float = 0.5
+    roi_bg_iou_thresh: float = 0.5
+    box_score_thresh: float = 0.05
+    box_nms_thresh: float = 0.3
+    detections_per_img: int = 100
+
+    grasp_anchor_size: float = 12.0
+    grasp_angles: int = 4
+    grasp_positive_angle: float | None = None
+    grasp_hard_negative_ratio: float = 3.0
+    grasp_loss_weight: float = 1.0
+    grasp_reg_weight: float = 10.0
+    grasp_target_std: float = 0.4
+    grasp_top_k: int = 5
+    grasp_residual_blocks: int = 3
+    grasp_head_channels: int | None = None
+
+    fcgn_top_k: int = 100
+    cascade_grasp_thresh: float = 0.25
+
+    def __post_init__(self) -> None:
+        _check_choice("backbone", self.backbone, BACKBONES)
+        _check_choice("input_mode", self.input_mode, INPUT_MODES)
+        _check_choice("object_head", self.object_head, OBJECT_HEADS)
+        _check_choice("norm_layer", self.norm_layer, NORM_LAYERS)
+        for name in ("min_size", "max_size", "size_divisible", "roi_size", "grasp_angles",
+                     "detections_per_img", "grasp_top_k", "fcgn_top_k",
+                     "rpn_post_nms_top_n_test", "rpn_post_nms_top_n_train"):
+            if int(getattr(self, name)) < 1:
+                raise UsageError(f"model config: {name} must be >= 1, got {getattr(self, name)}")
+        if self.grasp_head_channels is not None and self.grasp_head_channels < 4:
+            raise UsageError(f"model config: grasp_head_channels must be >= 4, got {self.grasp_head_channels}")
+        if self.grasp_anchor_size <= 0 or self.grasp_target_std <= 0:
+            raise UsageError("model config: grasp_anchor_size and grasp_target_std must be > 0")
+        if not self.rpn_anchor_sizes or not self.rpn_aspect_ratios:
+            raise UsageError("model config: rpn_anchor_sizes and rpn_aspect_ratios must not be empty")
+        if len(self.image_mean) != 3 or len(self.image_std) != 3:
+            raise UsageError("model config: image_mean and image_std need 3 values (R, G, B)")
+
+    @property
+    def input_channels(self) -> int:
+        """Channels the backbone sees: 4 for rgbd, else 3."""
+        return 4 if self.input_mode == "rgbd" else 3
+
+    def grasp_width(self, c4_channels: int) -> int:
+        """Width of the grasp head's residual blocks for a backbone with ``c4_channels``."""
+        return c4_channels if self.grasp_head_channels is None else int(self.grasp_head_channels)
+
+    @property
+    def grasp_angle_step(self) -> float:
+        """Spacing of the anchor angles, 180/k degrees."""
+        return 180.0 / self.grasp_angles
+
+    @property
+    def positive_angle(self) -> float:
+        """The anchor positive rule's angle tolerance in degrees (default 90/k)."""
+        if self.grasp_positive_angle is None:
+            return 90.0 / self.grasp_angles
+        return float(self.grasp_positive_angle)
+
+    @property
+    def resolved_norm_layer(self) -> str:
+        """``norm_layer`` with ``"auto"`` resolved (frozen_bn with weights, gn without)."""
+        if self.norm_layer != "auto":
+            return self.norm_layer
+        return "frozen_bn" if self.weights is not None else "gn"
+
+    def replace(self, **changes: Any) -> ModelConfig:
+        """A copy with some fields changed (validated again)."""
+        return ModelConfig.from_dict({**self.to_dict(), **changes})
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able values (tuples become lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise UsageError."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise UsageError(f"model config: unknown field(s) {', '.join(unknown)}")
+        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        return cls(**values)
+
+
+def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise UsageError(f"model config: {name} must be one of {', '.join(choices)}, got {value!r}")

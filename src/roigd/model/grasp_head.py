@@ -1,0 +1,79 @@
+"""The grasp head: residual blocks, then a 5k-channel regressor and a 2k-channel classifier.
+
+Shape shorthand: R ROIs (FCGN: images), C channels of C4, gh x gw cells,
+k angles, A = gh * gw * k anchors, K grasps kept per ROI.
+
+Input (R, C, gh, gw) pooled ROI features (or the whole C4 map for FCGN);
+output class logits (R, A, 2) (index 1 = graspable) and deltas (R, A, 5),
+anchor order as in :mod:`roigd.model.grasp_coder`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+from torchvision.models.resnet import BasicBlock, Bottleneck
+
+from roigd.model.grasp_coder import GraspCoder, flatten_head_output
+
+
+class GraspHead(nn.Module):
+    """``num_blocks`` residual blocks of width ``channels``, then two 3x3 convolutions.
+
+    in_channels: channels of the input features (C4).
+    channels: width of the residual blocks; when it differs from
+        ``in_channels`` a 1x1 convolution (+ norm, ReLU) maps to it first.
+    block: torchvision's BasicBlock (ResNet-18/34) or Bottleneck (50/101,
+        inner width ``channels / 4``), so the head matches its backbone.
+    num_angles: k anchors per cell.
+    """
+
+    def __init__(self, in_channels: int, channels: int, block: type[nn.Module], num_blocks: int,
+                 num_angles: int, norm_layer: Callable[[int], nn.Module]) -> None:
+        super().__init__()
+        self.reduce: nn.Module = nn.Identity()
+        if channels != in_channels:
+            self.reduce = nn.Sequential(nn.Conv2d(in_channels, channels, kernel_size=1, bias=False),
+                                        norm_layer(channels), nn.ReLU(inplace=True))
+        if block is Bottleneck:
+            blocks = [Bottleneck(channels, channels // Bottleneck.expansion, norm_layer=norm_layer)
+                      for _ in range(num_blocks)]
+        else:
+            blocks = [BasicBlock(channels, channels, norm_layer=norm_layer) for _ in range(num_blocks)]
+        self.blocks = nn.Sequential(*blocks)
+        self.regressor = nn.Conv2d(channels, 5 * num_angles, kernel_size=3, padding=1)
+        self.classifier = nn.Conv2d(channels, 2 * num_angles, kernel_size=3, padding=1)
+        for conv in (self.regressor, self.classifier):
+            nn.init.normal_(conv.weight, std=0.01)
+            nn.init.zeros_(conv.bias)
+
+    def forward(self, features: Tensor) -> tuple[Tensor, Tensor]:
+        """Class logits (R, A, 2) and deltas (R, A, 5) for features (R, C, gh, gw)."""
+        x = self.blocks(self.reduce(features))
+        return flatten_head_output(self.classifier(x), 2), flatten_head_output(self.regressor(x), 5)
+
+
+@dataclass
+class TopGrasps:
+    """The K best grasps of each of R ROIs: grasps (R, K, 5) px, scores (R, K)."""
+
+    grasps: Tensor
+    scores: Tensor
+
+
+def decode_top_grasps(coder: GraspCoder, class_logits: Tensor, deltas: Tensor, anchors: Tensor,
+                      top_k: int) -> TopGrasps:
+    """Decode the ``top_k`` highest-scoring anchors of each ROI, best first.
+
+    class_logits (R, A, 2), deltas (R, A, 5), anchors (R, A, 5). K is
+    ``min(top_k, A)``; scores are softmax probabilities of "graspable".
+    """
+    scores = torch.softmax(class_logits, dim=-1)[..., 1]
+    k = min(int(top_k), scores.shape[1])
+    best, index = scores.topk(k, dim=1)
+    chosen_deltas = torch.gather(deltas, 1, index[..., None].expand(-1, -1, 5))
+    chosen_anchors = torch.gather(anchors, 1, index[..., None].expand(-1, -1, 5))
+    return TopGrasps(grasps=coder.decode(chosen_deltas, chosen_anchors), scores=best)

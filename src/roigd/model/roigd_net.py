@@ -1,0 +1,141 @@
+"""ROI-GD: objects, and for each object its own grasps, from one backbone pass.
+
+Flow: transform -> ResNet to C4 -> RPN -> RoIAlign (S x S) -> object head ->
+per-class NMS -> grasp head on the kept ROIs only (inference) / on the
+foreground ROIs matched to their objects (training).
+
+Shape shorthand: B images, N objects of an image, G grasps, R ROIs,
+S = ``roi_size``, k angles, A = S * S * k grasp anchors per ROI,
+K = ``grasp_top_k`` grasps kept per object.
+
+Interface (torchvision's): ``model(images, targets)``.
+
+- images: list of B float tensors (C, H, W), RGB in [0, 1] (+ depth in
+  metres as channel 3 for ``rgd`` / ``rgbd``), any size.
+- targets (training): per image ``boxes`` (N, 4) x1y1x2y2 px, ``labels`` (N,)
+  int64 in 1..num_classes, ``grasps`` (G, 5) in :mod:`roigd.geometry`'s
+  convention, ``grasp_owner`` (G,) int64 positions in ``boxes``.
+- training returns ``loss_objectness``, ``loss_rpn_box_reg``,
+  ``loss_classifier``, ``loss_box_reg``, ``loss_grasp_cls``,
+  ``loss_grasp_reg`` (grasp losses already times ``grasp_loss_weight``; the
+  total loss is their sum).
+- eval returns per image ``boxes`` (N, 4), ``labels`` (N,), ``scores`` (N,),
+  ``grasps`` (N, K, 5) best first and ``grasp_scores`` (N, K), in the
+  original image's pixels.
+
+A grasp ROI is the *proposal* a kept detection came from (the ROI whose
+features the head was trained on), so running the head only on kept ROIs
+gives exactly the grasps a run on every ROI would keep. The state dict's
+``backbone``, ``rpn`` and ``roi_heads`` keys are those of the
+``faster-rcnn`` model.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+from torchvision.models.detection.generalized_rcnn import GeneralizedRCNN
+from torchvision.models.detection.roi_heads import fastrcnn_loss
+
+from roigd.model.backbone import norm_layer_factory
+from roigd.model.config import ModelConfig
+from roigd.model.detector import FEATURE_NAME, Detections, build_detector_parts, check_targets, select_detections
+from roigd.model.grasp_coder import GraspCoder
+from roigd.model.grasp_head import GraspHead, decode_top_grasps
+from roigd.model.grasp_targets import assign_grasp_targets, grasp_losses
+
+
+class ROIGD(GeneralizedRCNN):
+    """ROI-GD for ``num_classes`` foreground classes (label 0 is background)."""
+
+    kind = "roigd"
+
+    def __init__(self, num_classes: int, config: ModelConfig, load_weights: bool = True) -> None:
+        parts = build_detector_parts(num_classes, config, load_weights)
+        super().__init__(parts.backbone, parts.rpn, parts.roi_heads, parts.transform)
+        self.num_classes = num_classes
+        self.config = config
+        c4 = parts.resnet.c4_channels
+        self.grasp_head = GraspHead(c4, config.grasp_width(c4), parts.resnet.block, config.grasp_residual_blocks,
+                                    config.grasp_angles, norm_layer_factory(config.resolved_norm_layer))
+        self.coder = GraspCoder(config.grasp_anchor_size, config.grasp_angles, config.grasp_target_std)
+        self.grid = (config.roi_size, config.roi_size)
+
+    def forward(self, images: list[Tensor], targets: list[dict[str, Tensor]] | None = None):
+        """Losses (training) or per-image detections with grasps (eval); see the module docstring."""
+        if self.training:
+            check_targets(targets, self.num_classes, need_grasps=True)
+        original_sizes = [(int(img.shape[-2]), int(img.shape[-1])) for img in images]
+        image_list, targets = self.transform(images, targets)
+        features = {FEATURE_NAME: self.backbone(image_list.tensors)}
+        proposals, rpn_losses = self.rpn(image_list, features, targets)
+        if self.training:
+            return {**rpn_losses, **self._training_losses(features, proposals, image_list.image_sizes, targets)}
+        results = self._detect(features, proposals, image_list.image_sizes)
+        return self.transform.postprocess(results, image_list.image_sizes, original_sizes)
+
+    def _training_losses(self, features: dict[str, Tensor], proposals: list[Tensor],
+                         image_sizes: list[tuple[int, int]], targets: list[dict[str, Tensor]]) -> dict[str, Tensor]:
+        heads = self.roi_heads
+        proposals, matched, labels, box_targets = heads.select_training_samples(proposals, targets)
+        pooled = heads.box_roi_pool(features, proposals, image_sizes)
+        class_logits, box_regression = heads.box_predictor(heads.box_head(pooled))
+        loss_classifier, loss_box_reg = fastrcnn_loss(class_logits, box_regression, labels, box_targets)
+        losses = {"loss_classifier": loss_classifier, "loss_box_reg": loss_box_reg}
+        weight = self.config.grasp_loss_weight
+        grasp = self._grasp_training_losses(pooled, proposals, matched, labels, targets)
+        return {**losses, **{name: weight * value for name, value in grasp.items()}}
+
+    def _grasp_training_losses(self, pooled: Tensor, proposals: list[Tensor], matched: list[Tensor],
+                               labels: list[Tensor], targets: list[dict[str, Tensor]]) -> dict[str, Tensor]:
+        """Grasp losses of the foreground ROIs (IoU >= roi_fg_iou_thresh with their object)."""
+        rois, pos, pair_roi, grasps = foreground_grasp_pairs(proposals, matched, labels, targets)
+        if pos.numel() == 0:
+            pos = torch.zeros(1, dtype=torch.long, device=pooled.device)
+            rois = torch.cat(proposals)[:1]
+        class_logits, deltas = self.grasp_head(pooled[pos])
+        grasp_targets = assign_grasp_targets(self.coder, rois, self.grid, grasps, pair_roi,
+                                             self.config.positive_angle)
+        return grasp_losses(class_logits, deltas, grasp_targets, self.config.grasp_hard_negative_ratio,
+                            self.config.grasp_reg_weight)
+
+    def _detect(self, features: dict[str, Tensor], proposals: list[Tensor],
+                image_sizes: list[tuple[int, int]]) -> list[dict[str, Tensor]]:
+        heads = self.roi_heads
+        pooled = heads.box_roi_pool(features, proposals, image_sizes)
+        class_logits, box_regression = heads.box_predictor(heads.box_head(pooled))
+        detections = select_detections(heads, class_logits, box_regression, proposals, image_sizes)
+        return self._attach_grasps(pooled, proposals, detections)
+
+    def _attach_grasps(self, pooled: Tensor, proposals: list[Tensor],
+                       detections: list[Detections]) -> list[dict[str, Tensor]]:
+        """Run the grasp head on the kept ROIs of all images at once and split per image."""
+        offsets = torch.tensor([0] + [p.shape[0] for p in proposals[:-1]], device=pooled.device).cumsum(0)
+        index = torch.cat([d.roi_index + offset for d, offset in zip(detections, offsets)])
+        rois = torch.cat(proposals)[index]
+        class_logits, deltas = self.grasp_head(pooled[index])
+        top = decode_top_grasps(self.coder, class_logits, deltas, self.coder.anchors(rois, self.grid),
+                                self.config.grasp_top_k)
+        counts = [d.boxes.shape[0] for d in detections]
+        return [{"boxes": d.boxes, "labels": d.labels, "scores": d.scores, "grasps": g, "grasp_scores": s}
+                for d, g, s in zip(detections, top.grasps.split(counts), top.scores.split(counts))]
+
+
+def foreground_grasp_pairs(proposals: list[Tensor], matched: list[Tensor], labels: list[Tensor],
+                           targets: list[dict[str, Tensor]]) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Foreground ROIs and their (ROI, own grasp) pairs over the batch.
+
+    Returns rois (Rp, 4), pos (Rp,) positions in the concatenated sampled
+    ROIs, pair_roi (P,) positions in ``rois``, grasps (P, 5): every grasp
+    whose owner is the object the ROI was matched to, and no other.
+    """
+    labels_all = torch.cat(labels)
+    pos = torch.where(labels_all > 0)[0]
+    object_offset = torch.tensor([0] + [t["boxes"].shape[0] for t in targets[:-1]],
+                                 device=labels_all.device).cumsum(0)
+    image_of_roi = torch.cat([torch.full_like(m, i) for i, m in enumerate(matched)])
+    roi_object = (torch.cat(matched) + object_offset[image_of_roi])[pos]
+    grasps = torch.cat([t["grasps"] for t in targets]).to(proposals[0].dtype)
+    grasp_object = torch.cat([t["grasp_owner"] + offset for t, offset in zip(targets, object_offset)])
+    pair_roi, pair_grasp = torch.nonzero(roi_object[:, None] == grasp_object[None, :], as_tuple=True)
+    return torch.cat(proposals)[pos], pos, pair_roi, grasps[pair_grasp]

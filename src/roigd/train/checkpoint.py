@@ -1,0 +1,146 @@
+"""Checkpoints: plain dicts of tensors and JSON-like values, safe to load.
+
+A checkpoint file is ``torch.save`` of one dict (written atomically)::
+
+    {"format": "roigd-checkpoint", "version": 1,
+     "model_kind": "roigd", "model_config": {...}, "label_map": {...},
+     "train_config": {...} or None, "step": 1200,
+     "model": state_dict, "optimizer": state_dict or None,
+     "scheduler": state_dict or None, "rng": {"torch": ByteTensor} or None,
+     "metrics": {"best_metric": ..., "best_step": ...}}
+
+It holds no pickled classes, so it loads with ``torch.load(weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+import pickle
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from roigd.data.torch_dataset import LabelMap
+from roigd.errors import DataError, RoigdError
+from roigd.fileio import atomic_open
+from roigd.model.config import ModelConfig
+from roigd.model.factory import MODEL_KINDS, build_model
+
+CHECKPOINT_FORMAT = "roigd-checkpoint"
+CHECKPOINT_VERSION = 1
+_REQUIRED = ("model_kind", "model_config", "label_map", "step", "model")
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """Everything a checkpoint file holds.
+
+    model_kind: one of ``roigd.model.factory.MODEL_KINDS``.
+    model_config, train_config: ``to_dict()`` of ModelConfig / TrainConfig.
+    label_map: ``LabelMap.to_dict()``.
+    step: optimiser steps done.
+    model: the model's state dict; optimizer, scheduler: theirs (or None).
+    rng: random-generator states (or None).
+    metrics: plain values such as the best validation metric so far.
+    """
+
+    model_kind: str
+    model_config: dict
+    label_map: dict
+    step: int
+    model: dict
+    train_config: dict | None = None
+    optimizer: dict | None = None
+    scheduler: dict | None = None
+    rng: dict | None = None
+    metrics: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "model_kind": self.model_kind,
+                "model_config": self.model_config, "label_map": self.label_map,
+                "train_config": self.train_config, "step": int(self.step), "model": self.model,
+                "optimizer": self.optimizer, "scheduler": self.scheduler, "rng": self.rng,
+                "metrics": dict(self.metrics)}
+
+
+def save_checkpoint(path: str | Path, checkpoint: Checkpoint) -> None:
+    """Write ``checkpoint`` to ``path`` atomically (the old file survives a crash)."""
+    with atomic_open(path, "wb") as handle:
+        torch.save(checkpoint.to_dict(), handle)
+
+
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> Checkpoint:
+    """Read a checkpoint with ``torch.load(weights_only=True)``.
+
+    Raises DataError for a missing, truncated, corrupt or foreign file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(path, "no such checkpoint file")
+    try:
+        data = torch.load(path, map_location=map_location, weights_only=True)
+    except (RuntimeError, EOFError, OSError, ValueError, pickle.UnpicklingError, zipfile.BadZipFile) as exc:
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else exc.__class__.__name__
+        raise DataError(path, f"not a readable checkpoint (truncated or corrupt?): {reason}") from None
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        raise DataError(path, "not a roigd checkpoint (no 'format': 'roigd-checkpoint' entry)")
+    if data.get("version") != CHECKPOINT_VERSION:
+        raise DataError(path, f"checkpoint version {data.get('version')!r}; this roigd reads {CHECKPOINT_VERSION}")
+    missing = [key for key in _REQUIRED if key not in data]
+    if missing:
+        raise DataError(path, f"checkpoint lacks {', '.join(missing)}")
+    if data["model_kind"] not in MODEL_KINDS:
+        raise DataError(path, f"unknown model kind {data['model_kind']!r} in checkpoint")
+    return Checkpoint(model_kind=data["model_kind"], model_config=data["model_config"],
+                      label_map=data["label_map"], step=int(data["step"]), model=data["model"],
+                      train_config=data.get("train_config"), optimizer=data.get("optimizer"),
+                      scheduler=data.get("scheduler"), rng=data.get("rng"), metrics=data.get("metrics") or {})
+
+
+@dataclass
+class LoadedModel:
+    """A network rebuilt from a checkpoint, with what it needs to be used.
+
+    model: the network (eval mode, on the requested device).
+    kind, config, label_map: how it was built and what its labels mean.
+    step: training steps behind it.
+    """
+
+    model: nn.Module
+    kind: str
+    config: ModelConfig
+    label_map: LabelMap
+    step: int
+
+
+def model_from_checkpoint(checkpoint: Checkpoint, source: str | Path | None = None,
+                          device: str | torch.device = "cpu") -> LoadedModel:
+    """Build the network a checkpoint describes and load its weights.
+
+    The network is built without downloading or reading backbone weights
+    (``weights=None``, the same normalisation layers): the state dict holds
+    every weight. DataError if the weights do not fit.
+    """
+    try:
+        config = ModelConfig.from_dict(checkpoint.model_config)
+        label_map = LabelMap.from_dict(checkpoint.label_map)
+    except (RoigdError, KeyError, TypeError, ValueError) as exc:
+        raise DataError(source, f"bad config in checkpoint: {exc}") from None
+    offline = config.replace(weights=None, norm_layer=config.resolved_norm_layer)
+    model = build_model(checkpoint.model_kind, label_map.num_classes, offline)
+    try:
+        model.load_state_dict(checkpoint.model)
+    except RuntimeError as exc:
+        first = str(exc).strip().splitlines()[0]
+        raise DataError(source, f"weights do not fit a {checkpoint.model_kind} network: {first}") from None
+    model.to(device).eval()
+    return LoadedModel(model=model, kind=checkpoint.model_kind, config=config, label_map=label_map,
+                       step=checkpoint.step)
+
+
+def load_model(path: str | Path, device: str | torch.device = "cpu") -> LoadedModel:
+    """:func:`load_checkpoint` then :func:`model_from_checkpoint`."""
+    return model_from_checkpoint(load_checkpoint(path), source=path, device=device)

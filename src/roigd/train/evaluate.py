@@ -1,0 +1,141 @@
+"""Run a trained network on a data set, write its predictions, score them.
+
+``roigd eval`` is :func:`evaluate`; the training loop's validation uses
+:func:`predict` and :func:`score` on its validation split. The scores are
+exactly what ``roigd score`` computes from the written predictions file.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+import roigd
+from roigd.data.base import GraspDataset
+from roigd.data.torch_dataset import GraspTorchDataset, LabelMap, collate
+from roigd.errors import UsageError
+from roigd.evaluation.predictions import Detection, ImagePredictions, write_predictions
+from roigd.evaluation.scoring import ScoreResult, score
+from roigd.train.checkpoint import LoadedModel, load_model
+
+DEFAULT_CHECKPOINT = Path(roigd.__file__).resolve().parent / "weights" / "default.pt"
+"""Where the shipped default model lives (used when no checkpoint is given)."""
+
+
+def resolve_checkpoint(path: str | Path | None) -> Path:
+    """The checkpoint to use: ``path`` if given, else the shipped default model.
+
+    Raises UsageError when no path is given and no default model is installed.
+    """
+    if path is not None:
+        return Path(path)
+    if DEFAULT_CHECKPOINT.is_file():
+        return DEFAULT_CHECKPOINT
+    raise UsageError(f"no --checkpoint given and no default model is installed (looked for {DEFAULT_CHECKPOINT})")
+
+
+def _detection(box: np.ndarray, label: int, score_value: float, grasps: np.ndarray,
+               grasp_scores: np.ndarray, label_map: LabelMap) -> Detection:
+    """One Detection; class-agnostic ones (label 0 or an agnostic map) carry no label or box."""
+    order = np.argsort(-grasp_scores, kind="stable")
+    agnostic = label_map.agnostic or label == 0
+    return Detection(label=None if agnostic else label_map.name(label), score=score_value,
+                     box=None if agnostic else box, grasps=grasps[order], grasp_scores=grasp_scores[order])
+
+
+def to_image_predictions(output: dict[str, torch.Tensor], image_id: str, label_map: LabelMap) -> ImagePredictions:
+    """Convert one eval-mode model output into ImagePredictions, detections by score (best first).
+
+    ``output``: ``boxes`` (N, 4), ``labels`` (N,), ``scores`` (N,), ``grasps``
+    (N, K, 5) and ``grasp_scores`` (N, K), in original-image pixels.
+    """
+    scores = output["scores"].detach().cpu().double().numpy().reshape(-1)
+    if scores.size == 0:
+        return ImagePredictions(image_id=image_id, detections=[])
+    boxes = output["boxes"].detach().cpu().double().numpy().reshape(-1, 4)
+    labels = output["labels"].detach().cpu().numpy().reshape(-1)
+    grasps = output["grasps"].detach().cpu().double().numpy().reshape(len(scores), -1, 5)
+    grasp_scores = output["grasp_scores"].detach().cpu().double().numpy().reshape(len(scores), -1)
+    order = np.argsort(-scores, kind="stable")
+    detections = [_detection(boxes[i], int(labels[i]), float(scores[i]), grasps[i], grasp_scores[i], label_map)
+                  for i in order]
+    return ImagePredictions(image_id=image_id, detections=detections)
+
+
+@torch.no_grad()
+def predict(model: nn.Module, dataset: GraspTorchDataset, batch_size: int = 1,
+            device: str | torch.device = "cpu", progress: bool = True, workers: int = 0) -> list[ImagePredictions]:
+    """Predictions of ``model`` (set to eval mode) on every image of ``dataset``, in order."""
+    was_training = model.training
+    model.eval()
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=collate, num_workers=workers)
+    out: list[ImagePredictions] = []
+    bar = tqdm(total=len(dataset), desc="predicting", unit="img", file=sys.stderr, disable=not progress,
+               leave=False)
+    for images, _ in loader:
+        outputs = model([image.to(device) for image in images])
+        for output in outputs:
+            out.append(to_image_predictions(output, dataset.image_id(len(out)), dataset.label_map))
+        bar.update(len(images))
+    bar.close()
+    model.train(was_training)
+    return out
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """Predictions of a model on a split and their scores."""
+
+    predictions: list[ImagePredictions]
+    score: ScoreResult
+    model_kind: str
+    step: int
+
+
+@dataclass(frozen=True)
+class EvalRequest:
+    """What ``roigd eval`` was asked for.
+
+    checkpoint: a checkpoint file, or None for the shipped default model.
+    split: the split to run on (None: the whole data set).
+    predictions_path: where to write the predictions file (None: nowhere).
+    batch_size: images per forward pass. device: ``cpu`` or ``cuda``.
+    """
+
+    checkpoint: str | Path | None = None
+    split: str | None = None
+    predictions_path: str | Path | None = None
+    batch_size: int = 1
+    device: str = "cpu"
+    progress: bool = True
+
+
+def evaluate_loaded(loaded: LoadedModel, dataset: GraspDataset, split_ids: Sequence[str] | None,
+                    request: EvalRequest) -> EvalResult:
+    """Run ``loaded`` on ``split_ids`` of ``dataset``, write and score the predictions."""
+    part = dataset if split_ids is None else dataset.subset(split_ids)
+    torch_set = GraspTorchDataset(part, loaded.label_map, loaded.config.input_mode, with_targets=False)
+    predictions = predict(loaded.model, torch_set, batch_size=request.batch_size, device=request.device,
+                          progress=request.progress)
+    if request.predictions_path is not None:
+        write_predictions(request.predictions_path, predictions)
+    by_id = {p.image_id: p for p in predictions}
+    result = score(dataset, by_id, split_ids, source=request.predictions_path)
+    return EvalResult(predictions=predictions, score=result, model_kind=loaded.kind, step=loaded.step)
+
+
+def evaluate(dataset: GraspDataset, request: EvalRequest) -> EvalResult:
+    """Load the requested checkpoint and evaluate it on ``request.split`` of ``dataset``."""
+    if request.batch_size < 1:
+        raise UsageError(f"batch size must be >= 1, got {request.batch_size}")
+    loaded = load_model(resolve_checkpoint(request.checkpoint), device=request.device)
+    split_ids = dataset.split_ids(request.split) if request.split else None
+    return evaluate_loaded(loaded, dataset, split_ids, request)

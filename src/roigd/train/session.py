@@ -1,0 +1,98 @@
+"""From a request (what ``roigd train`` was asked) to a finished training call.
+
+A new run starts from a preset and the changes asked for; a resumed run starts
+from the settings stored in its folder, and the changes asked for must be
+ones a resume allows (see :data:`roigd.train.run_dir.RESUMABLE_CHANGES`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from roigd.data.base import GraspDataset
+from roigd.data.registry import open_dataset
+from roigd.data.torch_dataset import LabelMap
+from roigd.errors import UsageError
+from roigd.model.factory import MODEL_KINDS
+from roigd.train.distributed import init_distributed, shutdown
+from roigd.train.loop import TrainOptions, TrainResult, train
+from roigd.train.presets import get_preset
+from roigd.train.run_dir import RunPaths, RunSpec, read_spec
+
+DEFAULT_TRAIN_SPLIT = {"vmrd": "trainval", "cornell": "iw-0-train", "jacquard": "iw-0-train"}
+"""The training split used when none is named."""
+
+
+@dataclass(frozen=True)
+class TrainRequest:
+    """What to train, where, and with which changes to the preset.
+
+    data, fmt: the data set folder and its format. out: the run folder.
+    model_kind: network (None: ``roigd`` for a new run, the stored one on resume).
+    preset: preset name (None: ``synth``); ignored on resume.
+    split / val_split: training and validation split names (None: the
+        format's default training split / no validation).
+    model_changes / train_changes: ModelConfig / TrainConfig fields to set.
+    """
+
+    data: Path
+    fmt: str
+    out: Path
+    model_kind: str | None = None
+    preset: str | None = None
+    resume: bool = False
+    split: str | None = None
+    val_split: str | None = None
+    device: str = "cpu"
+    model_changes: dict[str, Any] = field(default_factory=dict)
+    train_changes: dict[str, Any] = field(default_factory=dict)
+    stop_after: int | None = None
+    progress: bool = True
+
+
+def _new_spec(request: TrainRequest, train_data: GraspDataset, split: str) -> RunSpec:
+    preset = get_preset(request.preset or "synth")
+    kind = request.model_kind or "roigd"
+    if kind not in MODEL_KINDS:
+        raise UsageError(f"unknown model {kind!r}; choose one of {', '.join(MODEL_KINDS)}")
+    model_config = preset.model.replace(**request.model_changes)
+    train_config = preset.train.replace(**request.train_changes)
+    label_map = LabelMap.from_dataset(train_data, agnostic=train_config.agnostic_labels)
+    data = {"format": request.fmt, "root": str(request.data), "split": split, "val_split": request.val_split}
+    return RunSpec(kind, model_config, train_config, label_map, data)
+
+
+def _resumed_spec(request: TrainRequest, stored: RunSpec, split: str) -> RunSpec:
+    kind = request.model_kind or stored.model_kind
+    data = {"format": request.fmt, "root": str(request.data), "split": split,
+            "val_split": request.val_split if request.val_split is not None else stored.data.get("val_split")}
+    return RunSpec(kind, stored.model_config.replace(**request.model_changes),
+                   stored.train_config.replace(**request.train_changes), stored.label_map, data)
+
+
+def make_spec(request: TrainRequest, paths: RunPaths) -> tuple[RunSpec, str]:
+    """The run's spec and training split name (see the module docstring)."""
+    stored = read_spec(paths) if request.resume and paths.spec.is_file() else None
+    default_split = stored.data.get("split") if stored else DEFAULT_TRAIN_SPLIT.get(request.fmt)
+    split = request.split or default_split
+    if stored is not None:
+        return _resumed_spec(request, stored, split), split
+    train_data = open_dataset(request.data, request.fmt, split=split)
+    return _new_spec(request, train_data, split), split
+
+
+def run_training(request: TrainRequest) -> TrainResult:
+    """Open the data, build the spec, join the process group if any, and train."""
+    ctx = init_distributed(request.device)
+    try:
+        spec, split = make_spec(request, RunPaths(Path(request.out)))
+        train_data = open_dataset(request.data, request.fmt, split=split)
+        val_split = spec.data.get("val_split")
+        val_data = open_dataset(request.data, request.fmt, split=val_split) if val_split else None
+        options = TrainOptions(device=request.device, resume=request.resume, stop_after=request.stop_after,
+                               progress=request.progress)
+        return train(spec, train_data, val_data, request.out, options, ctx)
+    finally:
+        shutdown(ctx)

@@ -1,0 +1,51 @@
+"""``roigd bench``: the library call and the CLI's JSON contract, on a tiny input."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from roigd.cli.main import main
+from roigd.model.bench import BenchSettings, run_benchmark
+
+KINDS = ("roigd", "faster-rcnn", "fcgn", "cascade")
+
+
+def test_run_benchmark_times_all_four_models() -> None:
+    settings = BenchSettings(width=96, height=64, proposals=10, objects=3, runs=2, warmup=0, threads=1)
+    result = run_benchmark(settings)
+    assert set(result.ms) == set(KINDS) and all(v > 0 for v in result.ms.values())
+    assert all(len(result.runs_ms[k]) == 2 and result.min_ms[k] <= result.ms[k] for k in KINDS)
+    assert result.grasp_rois == 3
+    assert all(result.gflops[k] > 0 for k in KINDS)
+    assert result.gflops["roigd"] > result.gflops["faster-rcnn"]  # the grasp head on 3 ROIs
+    assert result.ratios["roigd/cascade"] == pytest.approx(result.ms["roigd"] / result.ms["cascade"])
+
+
+def test_cli_json(capsys) -> None:
+    code = main(["bench", "--size", "96x64", "--runs", "1", "--proposals", "8", "--objects", "2",
+                 "--threads", "1", "--json"])
+    assert code == 0
+    data = json.loads(capsys.readouterr().out)
+    assert all(isinstance(data[k], float) for k in KINDS)
+    assert {"roigd/faster-rcnn", "roigd/cascade"} <= set(data["ratios"])
+    assert data["grasp_rois"] == 2 and data["size"] == "96x64"
+
+
+def test_cli_table_and_bad_size(capsys) -> None:
+    assert main(["bench", "--size", "64x64", "--runs", "1", "--proposals", "4", "--objects", "1",
+                 "--threads", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "roigd/cascade" in out and "grasp head on 1 kept ROIs" in out
+    assert main(["bench", "--size", "640-480"]) == 2
+    assert "--size must look like" in capsys.readouterr().err
+
+
+def test_cli_preset_with_overrides(capsys) -> None:
+    code = main(["bench", "--size", "96x64", "--preset", "synth", "--min-size", "64", "--max-size", "96",
+                 "--grasp-channels", "32", "--runs", "1", "--objects", "2", "--threads", "1", "--json"])
+    assert code == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["network_input"] == "min 64 / max 96" and data["grasp_head_channels"] == 32
+    assert data["object_head"] == "light" and data["backbone"] == "resnet18" and data["norm_layer"] == "gn"

@@ -1,0 +1,126 @@
+"""Grasp targets: anchor positive rule, clamping, means, own-object pairs, hard negatives, losses."""
+
+from __future__ import annotations
+
+import torch
+
+from roigd.model.grasp_coder import GraspCoder
+from roigd.model.grasp_targets import assign_grasp_targets, grasp_losses, mine_hard_negatives
+from roigd.model.roigd_net import foreground_grasp_pairs
+
+CODER = GraspCoder(anchor_size=12, num_angles=4, target_std=0.4)
+ROI = torch.tensor([[0.0, 0.0, 70.0, 70.0]])  # 7 x 7 cells of 10 px
+GRID = (7, 7)
+
+
+def _index(row: int, col: int, angle: int) -> int:
+    return (row * 7 + col) * 4 + angle
+
+
+def _assign(grasps: list[list[float]], rois: torch.Tensor = ROI, pair_roi: list[int] | None = None):
+    g = torch.tensor(grasps, dtype=torch.float32).reshape(-1, 5)
+    pairs = torch.tensor(pair_roi if pair_roi is not None else [0] * g.shape[0], dtype=torch.long)
+    return assign_grasp_targets(CODER, rois, GRID, g, pairs, positive_angle=22.5)
+
+
+def test_positive_is_the_cell_of_the_centre_and_the_close_angle() -> None:
+    t = _assign([[25.0, 35.0, 20.0, 8.0, 30.0]])
+    assert t.positive.shape == (1, 196)
+    assert torch.nonzero(t.positive[0]).flatten().tolist() == [_index(3, 2, 2)]
+    anchor = CODER.anchors(ROI, GRID)[0, _index(3, 2, 2)]
+    expected = CODER.encode(torch.tensor([25.0, 35.0, 20.0, 8.0, 30.0]), anchor)
+    torch.testing.assert_close(t.deltas[0, _index(3, 2, 2)], expected)
+    assert torch.all(t.deltas[0, ~t.positive[0]] == 0)
+
+
+def test_angle_rule_wraps_at_90() -> None:
+    t = _assign([[5.0, 5.0, 20.0, 8.0, -90.0]])
+    # -90 is 22.5 degrees from both -67.5 and 67.5 (mod 180)
+    assert sorted(torch.nonzero(t.positive[0]).flatten().tolist()) == [_index(0, 0, 0), _index(0, 0, 3)]
+
+
+def test_centres_outside_the_roi_are_clamped_into_it() -> None:
+    t = _assign([[100.0, 35.0, 20.0, 8.0, 0.0]])
+    positives = torch.nonzero(t.positive[0]).flatten().tolist()
+    assert positives == [_index(3, 6, 1), _index(3, 6, 2)]  # last column; 0 is 22.5 from -22.5 and 22.5
+    anchor = CODER.anchors(ROI, GRID)[0, _index(3, 6, 1)]
+    clamped = torch.tensor([70.0, 35.0, 20.0, 8.0, 0.0])
+    torch.testing.assert_close(t.deltas[0, _index(3, 6, 1)], CODER.encode(clamped, anchor))
+
+
+def test_several_matches_regress_to_the_mean() -> None:
+    a, b = [22.0, 31.0, 20.0, 8.0, 10.0], [28.0, 38.0, 30.0, 6.0, 40.0]
+    t = _assign([a, b])
+    i = _index(3, 2, 2)
+    anchor = CODER.anchors(ROI, GRID)[0, i]
+    mean = (CODER.encode(torch.tensor(a), anchor) + CODER.encode(torch.tensor(b), anchor)) / 2
+    torch.testing.assert_close(t.deltas[0, i], mean)
+
+
+def test_pairs_are_per_roi() -> None:
+    rois = torch.tensor([[0.0, 0.0, 70.0, 70.0], [100.0, 0.0, 170.0, 70.0]])
+    t = _assign([[25.0, 35.0, 20.0, 8.0, 30.0]], rois=rois, pair_roi=[1])
+    assert not t.positive[0].any()
+    # clamped into ROI 1: x = 100 -> first column
+    assert torch.nonzero(t.positive[1]).flatten().tolist() == [_index(3, 0, 2)]
+
+
+def test_neighbouring_objects_grasps_are_not_targets_of_an_roi() -> None:
+    boxes = torch.tensor([[0.0, 0.0, 70.0, 70.0], [40.0, 40.0, 90.0, 90.0]])
+    # object 1's grasp lies inside object 0's box (and ROI)
+    grasps = torch.tensor([[20.0, 20.0, 20.0, 8.0, 0.0], [50.0, 50.0, 20.0, 8.0, 45.0]])
+    target = {"boxes": boxes, "labels": torch.tensor([1, 1]), "grasps": grasps, "grasp_owner": torch.tensor([0, 1])}
+    proposals = [torch.tensor([[0.0, 0.0, 70.0, 70.0], [1.0, 1.0, 69.0, 69.0], [40.0, 40.0, 90.0, 90.0],
+                               [120.0, 0.0, 150.0, 30.0]])]
+    matched = [torch.tensor([0, 0, 1, 0])]
+    labels = [torch.tensor([1, 1, 1, 0])]  # the last ROI is background
+    rois, pos, pair_roi, pair_grasps = foreground_grasp_pairs(proposals, matched, labels, [target])
+    assert pos.tolist() == [0, 1, 2]
+    assert pair_roi.tolist() == [0, 1, 2]
+    torch.testing.assert_close(pair_grasps, grasps[[0, 0, 1]])
+    t = assign_grasp_targets(CODER, rois, GRID, pair_grasps, pair_roi, 22.5)
+    # ROI 0 has exactly the anchors of object 0's grasp: (2, 2) cell, nothing at object 1's (5, 5)
+    assert set(torch.nonzero(t.positive[0]).flatten().tolist()) == {_index(2, 2, 1), _index(2, 2, 2)}
+
+
+def test_pairs_use_each_images_own_objects() -> None:
+    boxes = torch.tensor([[0.0, 0.0, 50.0, 50.0]])
+    t0 = {"boxes": boxes, "labels": torch.tensor([1]), "grasps": torch.tensor([[10.0, 10, 10, 5, 0]]),
+          "grasp_owner": torch.tensor([0])}
+    t1 = {"boxes": boxes, "labels": torch.tensor([1]), "grasps": torch.tensor([[30.0, 30, 10, 5, 0]]),
+          "grasp_owner": torch.tensor([0])}
+    proposals = [boxes.clone(), boxes.clone()]
+    _, _, pair_roi, pair_grasps = foreground_grasp_pairs(proposals, [torch.tensor([0])] * 2,
+                                                         [torch.tensor([1])] * 2, [t0, t1])
+    assert pair_roi.tolist() == [0, 1]
+    torch.testing.assert_close(pair_grasps[:, 0], torch.tensor([10.0, 30.0]))
+
+
+def test_hard_negative_mining_takes_three_per_positive_by_loss() -> None:
+    losses = torch.tensor([[0.1, 5.0, 0.3, 0.9, 0.8, 0.7, 0.2, 0.6, 0.05, 0.4]])
+    positive = torch.zeros(1, 10, dtype=torch.bool)
+    positive[0, 1] = True  # the highest loss is a positive: not a negative
+    mined = mine_hard_negatives(losses, positive, ratio=3.0)
+    assert torch.nonzero(mined[0]).flatten().tolist() == [3, 4, 5]
+
+
+def test_no_positive_gives_exact_zero_loss_with_gradients() -> None:
+    logits = torch.randn(2, 196, 2, requires_grad=True)
+    deltas = torch.randn(2, 196, 5, requires_grad=True)
+    t = _assign([], rois=ROI.repeat(2, 1))
+    losses = grasp_losses(logits, deltas, t, negative_ratio=3.0, reg_weight=10.0)
+    assert losses["loss_grasp_cls"].item() == 0.0 and losses["loss_grasp_reg"].item() == 0.0
+    (losses["loss_grasp_cls"] + losses["loss_grasp_reg"]).backward()
+    assert logits.grad is not None and torch.all(logits.grad == 0)
+
+
+def test_loss_averages_only_rois_with_positives() -> None:
+    logits = torch.zeros(2, 196, 2)
+    deltas = torch.zeros(2, 196, 5)
+    t = _assign([[25.0, 35.0, 20.0, 8.0, 30.0]], rois=ROI.repeat(2, 1), pair_roi=[0])
+    losses = grasp_losses(logits, deltas, t, negative_ratio=3.0, reg_weight=10.0)
+    # one positive + 3 negatives, all with CE log(2): the ROI without grasps does not dilute it
+    torch.testing.assert_close(losses["loss_grasp_cls"], torch.log(torch.tensor(2.0)))
+    target = t.deltas[0, _index(3, 2, 2)]
+    reg = torch.nn.functional.smooth_l1_loss(torch.zeros(5), target, reduction="sum")
+    torch.testing.assert_close(losses["loss_grasp_reg"], 10.0 * reg / 4)

@@ -1,0 +1,131 @@
+"""``roigd train`` and ``roigd eval`` end to end, ``roigd score`` agreeing, and DDP under torchrun."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from roigd.cli.main import main
+from roigd.errors import UsageError
+from roigd.model.config import ModelConfig
+from roigd.model.factory import build_model
+from roigd.train import evaluate as evaluate_module
+from roigd.train.checkpoint import load_checkpoint
+from roigd.train.evaluate import resolve_checkpoint
+
+from .conftest import write_tiny_vmrd
+
+TINY = ["--min-size", "64", "--max-size", "96", "--batch-size", "2", "--log-every", "1", "--seed", "1",
+        "--lr", "0.02", "--warmup-steps", "1", "--checkpoint-every", "2"]
+
+
+def _train_args(data, out, steps=2, *extra):
+    return ["train", "--data", str(data), "--format", "vmrd", "--model", "roigd", "--out", str(out),
+            "--preset", "synth", "--steps", str(steps), *TINY, *extra]
+
+
+def _json_of(capsys) -> dict:
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def trained_run(tiny_vmrd, tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli") / "run"
+    torch.set_num_threads(1)
+    assert main(_train_args(tiny_vmrd, out, 2, "--val-split", "test", "--val-every", "2", "--json")) == 0
+    return out
+
+
+def test_train_cli_writes_a_run_and_refuses_to_overwrite_it(trained_run, tiny_vmrd, capsys):
+    for name in ("run.json", "log.csv", "curves.png", "latest.pt", "best.pt"):
+        assert (trained_run / name).is_file(), name
+    assert load_checkpoint(trained_run / "latest.pt").step == 2
+    capsys.readouterr()
+    assert main(_train_args(tiny_vmrd, trained_run, 2)) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert main(_train_args(tiny_vmrd, trained_run, 2, "--resume", "--lr", "0.5")) == 2
+    assert "different run" in capsys.readouterr().err
+
+
+def test_eval_predictions_score_the_same_with_roigd_score(trained_run, tiny_vmrd, tmp_path, capsys):
+    preds = tmp_path / "preds.json"
+    capsys.readouterr()
+    assert main(["eval", "--checkpoint", str(trained_run / "latest.pt"), "--data", str(tiny_vmrd),
+                 "--format", "vmrd", "--split", "test", "--predictions", str(preds), "--json"]) == 0
+    from_eval = _json_of(capsys)
+    written = json.loads(preds.read_text())
+    assert sorted(i["image"] for i in written["images"]) == ["0006", "0007", "0008"]
+    assert main(["score", "--data", str(tiny_vmrd), "--format", "vmrd", "--split", "test",
+                 "--predictions", str(preds), "--json"]) == 0
+    assert _json_of(capsys) == from_eval
+    assert {"grasp_accuracy", "map_grasp", "map_object", "per_image", "images"} <= set(from_eval)
+    for image in written["images"]:
+        scores = [d["score"] for d in image["detections"]]
+        assert scores == sorted(scores, reverse=True)
+        assert all(d["label"] in ("blue", "red") for d in image["detections"])
+
+
+def test_eval_prints_a_table(trained_run, tiny_vmrd, capsys):
+    assert main(["eval", "--checkpoint", str(trained_run / "latest.pt"), "--data", str(tiny_vmrd),
+                 "--format", "vmrd", "--batch-size", "2"]) == 0
+    assert "mAP with grasp" in capsys.readouterr().out
+
+
+def test_no_checkpoint_and_no_default_is_a_usage_error(tmp_path, monkeypatch, tiny_vmrd, capsys):
+    monkeypatch.setattr(evaluate_module, "DEFAULT_CHECKPOINT", tmp_path / "default.pt")
+    with pytest.raises(UsageError, match="no --checkpoint"):
+        resolve_checkpoint(None)
+    assert resolve_checkpoint(tmp_path / "x.pt") == tmp_path / "x.pt"
+    assert main(["eval", "--data", str(tiny_vmrd), "--format", "vmrd"]) == 2
+    assert "no --checkpoint given" in capsys.readouterr().err
+
+
+def test_two_process_ddp_matches_one_process(tiny_vmrd, tmp_path):
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    ddp = tmp_path / "ddp"
+    command = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+               "-m", "roigd.cli.main", "train", *_train_args(tiny_vmrd, ddp, 3)[1:], "--no-val-score"]
+    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    single = tmp_path / "single"
+    assert main(_train_args(tiny_vmrd, single, 3, "--micro-batch", "1")) == 0
+    a = load_checkpoint(ddp / "latest.pt")
+    b = load_checkpoint(single / "latest.pt")
+    assert a.step == b.step == 3
+    torch.manual_seed(1)
+    initial = build_model("roigd", 2, ModelConfig.from_dict(a.model_config)).state_dict()
+    moved = max(float((a.model[k].double() - initial[k].double()).abs().max()) for k in a.model)
+    assert moved > 1e-3
+    for key in a.model:
+        assert torch.allclose(a.model[key].double(), b.model[key].double(), atol=1e-6, rtol=0), key
+
+
+def test_resume_from_the_command_line_uses_the_stored_settings(tiny_vmrd, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(_train_args(tiny_vmrd, out, 1)) == 0
+    assert main(["train", "--data", str(tiny_vmrd), "--format", "vmrd", "--out", str(out), "--resume",
+                 "--steps", "2", "--json"]) == 0
+    summary = _json_of(capsys)
+    assert summary["step"] == 2 and summary["total_steps"] == 2
+
+
+def test_single_object_eval_scores_like_roigd_score(tmp_path, capsys):
+    data = write_tiny_vmrd(tmp_path / "single", n_train=4, n_test=2, single=True)
+    out = tmp_path / "run"
+    assert main(_train_args(data, out, 1, "--agnostic-labels")) == 0
+    preds = tmp_path / "preds.json"
+    capsys.readouterr()
+    assert main(["eval", "--checkpoint", str(out / "latest.pt"), "--data", str(data), "--format", "vmrd",
+                 "--predictions", str(preds), "--json"]) == 0
+    from_eval = _json_of(capsys)
+    assert set(from_eval) == {"grasp_accuracy", "per_image", "images"}
+    assert all("label" not in d and "box" not in d
+               for image in json.loads(preds.read_text())["images"] for d in image["detections"])
+    assert main(["score", "--data", str(data), "--format", "vmrd", "--split", "test",
+                 "--predictions", str(preds), "--json"]) == 0
+    assert _json_of(capsys) == from_eval
