@@ -53,7 +53,7 @@ from roigd.data.io import (
     read_rgb,
     read_text_lines,
 )
-from roigd.data.splits import parse_fold_split, select_fold
+from roigd.data.splits import fold_split_ids
 from roigd.errors import DataError
 from roigd.geometry import corners_to_grasps, grasps_bounding_box
 from roigd.records import Annotation, GraspObject, Sample
@@ -360,10 +360,4 @@ class CornellDataset(GraspDataset):
         """
         if name == "all":
             return list(self.ids)
-        fold = parse_fold_split(name)
-        if fold is None:
-            raise DataError(self.root, f"unknown split {name!r} for cornell (known: all, iw-<k>-train, iw-<k>-test, "
-                                       "ow-<k>-train, ow-<k>-test with k in 0..4)")
-        every_image = sorted(self._images)
-        groups = {i: self.object_of(i) for i in every_image} if fold.scheme == "ow" else None
-        return [i for i in select_fold(every_image, groups, fold) if i in self._position]
+        return fold_split_ids(name, list(self._images), self._position, self.object_of, "cornell", self.root)

@@ -35,7 +35,7 @@ from roigd.data.io import (
     read_rgb,
     read_text_lines,
 )
-from roigd.data.splits import parse_fold_split, select_fold
+from roigd.data.splits import fold_split_ids
 from roigd.errors import DataError, UsageError
 from roigd.geometry import normalize_angle
 from roigd.records import Annotation, GraspObject, Sample
@@ -148,9 +148,5 @@ class JacquardDataset(GraspDataset):
         """
         if name == "all":
             return list(self.ids)
-        fold = parse_fold_split(name)
-        if fold is None:
-            raise DataError(self.root, f"unknown split {name!r} for jacquard (known: all, iw-<k>-train, iw-<k>-test, "
-                                       "ow-<k>-train, ow-<k>-test with k in 0..4)")
-        every_image = sorted(self._prefix)
-        return [i for i in select_fold(every_image, self._object, fold) if i in self._position]
+        return fold_split_ids(name, list(self._prefix), self._position, self._object.__getitem__, "jacquard",
+                              self.root)

@@ -16,10 +16,12 @@ over the sorted ids (or sorted object ids), cut into 5 nearly equal parts
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from roigd.errors import DataError
 
 N_FOLDS = 5
 SPLIT_SEED = 2019
@@ -70,3 +72,23 @@ def select_fold(ids: Sequence[str], groups: Mapping[str, str] | None, split: Fol
     folds = fold_of_keys(list(keys.values()), n_folds, seed)
     in_test = [folds[keys[i]] == split.fold for i in ids]
     return [i for i, test in zip(ids, in_test) if test == (split.part == "test")]
+
+
+def fold_split_ids(name: str, every_image: Sequence[str], present: Collection[str],
+                   object_of: Callable[[str], str], format_name: str, root: object) -> list[str]:
+    """Ids of ``'all'`` or a fold split, over ``every_image`` of the root, kept if in ``present``.
+
+    Folds are drawn over every image of the root, so a subset's folds are the
+    full set's folds restricted to the subset. ``object_of`` gives an image's
+    object (called for object-wise splits only). An unknown name is a
+    DataError naming ``root``.
+    """
+    if name == "all":
+        return [i for i in every_image if i in present]
+    fold = parse_fold_split(name)
+    if fold is None:
+        raise DataError(root, f"unknown split {name!r} for {format_name} (known: all, iw-<k>-train, iw-<k>-test, "
+                              f"ow-<k>-train, ow-<k>-test with k in 0..{N_FOLDS - 1})")
+    ordered = sorted(every_image)
+    groups = {i: object_of(i) for i in ordered} if fold.scheme == "ow" else None
+    return [i for i in select_fold(ordered, groups, fold) if i in present]
