@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
 
 from tqdm import tqdm
 
@@ -11,6 +12,9 @@ from roigd.cli.output import emit_json, format_table
 from roigd.errors import UsageError
 from roigd.model.config import BACKBONES, NORM_LAYERS, OBJECT_HEADS
 from roigd.train.presets import PRESETS, get_preset
+
+if TYPE_CHECKING:
+    from roigd.model.bench import BenchResult
 
 
 def register(subparsers) -> None:

@@ -33,10 +33,13 @@ class PoseConfig:
         "ray" (along the camera ray through the grasp centre) or "normal"
         (against the mean surface normal around the grasp point).
     normal_radius: half size in pixels of the window for surface normals.
+    fallback: the mode ("vertical" or "ray") used when "normal" finds no
+        normal (too little valid depth around the grasp point).
     """
 
     approach: str = "vertical"
     normal_radius: int = 3
+    fallback: str = "vertical"
 
 
 @dataclass(frozen=True)
@@ -126,8 +129,9 @@ def grasp_to_pose(grasp: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_to_wo
     intrinsics. cam_to_world: (4, 4) camera (x right, y down, z forward) to
     world (z up). Raises DataError when the rectangle holds no valid depth.
     """
-    if config.approach not in APPROACH_MODES:
-        raise ValueError(f"approach must be one of {APPROACH_MODES}, got {config.approach!r}")
+    if config.approach not in APPROACH_MODES or config.fallback not in ("vertical", "ray"):
+        raise ValueError(f"approach must be one of {APPROACH_MODES} and fallback 'vertical' or 'ray', "
+                         f"got {config.approach!r} / {config.fallback!r}")
     g = as_grasps(grasp)[:1]
     pix = rectangle_pixels(g, depth.shape)
     z = depth[pix[:, 1], pix[:, 0]] if pix.size else np.zeros(0)
@@ -173,4 +177,6 @@ def _approach(config: PoseConfig, depth: np.ndarray, centre: np.ndarray, centre_
         normal = _surface_normal(depth, centre, centre_point, K, cam_to_world, config.normal_radius)
         if normal is not None:
             return -normal
+        if config.fallback == "ray":
+            return pixel_rays(centre[None], K, cam_to_world)[1][0]
     return np.array([0.0, 0.0, -1.0])

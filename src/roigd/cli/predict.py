@@ -1,0 +1,106 @@
+"""``roigd predict``: objects and their grasps in pictures, drawn and as JSON (with 3-D poses).
+
+Files: with ``--out DIR``, ``DIR/<stem>.png`` per image (boxes, labels and
+each object's best grasp) and ``DIR/predictions.json`` (the predictions file
+of ``docs/formats.md``, image ids = file stems, readable by ``roigd score``).
+
+``--json`` prints one object: ``{"images": [...], "poses": {...}}``, where
+``images`` is exactly the predictions file's list and ``poses`` (present,
+possibly empty, only with ``--depth`` and ``--intrinsics``) maps each image id
+to a list parallel to its detections, each a list parallel to that
+detection's grasps of ``{"position": [x, y, z] (m), "approach": [3],
+"closing": [3], "width": m, "jaw": m, "matrix": 4x4}`` in the camera frame
+(x right, y down, z forward), or null where the rectangle holds no valid depth.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from roigd.cli.output import emit_json, format_table
+from roigd.errors import UsageError
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "predict", help="detect objects and their grasps in pictures",
+        description="Run a trained network on pictures: draw each object's box and best grasp, write the "
+                    "predictions JSON, and with depth and camera intrinsics add 3-D grasp poses.")
+    parser.add_argument("images", nargs="+", type=Path, metavar="IMAGE", help="picture files (any size)")
+    parser.add_argument("--depth", nargs="+", type=Path, metavar="D",
+                        help="one depth file per image (.tiff metres, .png millimetres or .npy metres)")
+    parser.add_argument("--intrinsics", type=Path, metavar="K.json",
+                        help='camera intrinsics {"fx","fy","cx","cy","width","height"} or {"K","width","height"}')
+    parser.add_argument("--checkpoint", type=Path, help="checkpoint file (default: the shipped default model)")
+    parser.add_argument("--out", type=Path, metavar="DIR", help="write DIR/<stem>.png and DIR/predictions.json")
+    parser.add_argument("--min-score", type=float, default=0.3, help="objects drawn and listed from this score (0.3)")
+    parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device (default: cpu)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
+    parser.set_defaults(func=run)
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    stems = [p.stem for p in args.images]
+    if len(set(stems)) != len(stems):
+        raise UsageError("two images share a file name stem; their outputs would collide")
+    if args.depth is not None and len(args.depth) != len(args.images):
+        raise UsageError(f"--depth needs one file per image: {len(args.images)} images, {len(args.depth)} depth files")
+    if args.intrinsics is not None and args.depth is None:
+        raise UsageError("--intrinsics needs --depth (poses come from depth)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from roigd.api import Detector, as_depth, as_rgb, write_png
+    from roigd.evaluation.predictions import to_json_dict, write_predictions
+    from roigd.robot.pose import load_intrinsics, result_poses
+
+    _check_args(args)
+    intrinsics = load_intrinsics(args.intrinsics) if args.intrinsics is not None else None
+    detector = Detector.load(args.checkpoint, device=args.device)
+    predictions, poses, tables = [], {}, []
+    for k, path in enumerate(args.images):
+        rgb = as_rgb(path)
+        depth = as_depth(args.depth[k], rgb) if args.depth is not None else None
+        if intrinsics is not None:
+            intrinsics.check_fits(rgb.shape, args.intrinsics)
+        result = detector(rgb, depth=depth)
+        predictions.append(result.to_predictions(path.stem))
+        if intrinsics is not None:
+            poses[path.stem] = result_poses(result.objects, depth, intrinsics, source=args.depth[k])
+        if args.out is not None:
+            write_png(args.out / f"{path.stem}.png", result.draw(min_score=args.min_score))
+        tables.append((path, object_rows(result, poses.get(path.stem), args.min_score)))
+    if args.out is not None:
+        write_predictions(args.out / "predictions.json", predictions)
+    if args.json:
+        out = to_json_dict(predictions)
+        if intrinsics is not None:
+            out["poses"] = poses
+        emit_json(out)
+        return 0
+    for path, (headers, rows) in tables:
+        print(f"{path}: {len(rows)} objects with score >= {args.min_score}")
+        if rows:
+            print(format_table(headers, rows))
+    return 0
+
+
+def object_rows(result, poses: list | None, min_score: float) -> tuple[list[str], list[tuple]]:
+    """A table of objects and their best grasps (and its 3-D pose where known)."""
+    headers = ["object", "score", "box x1 y1 x2 y2", "best grasp x y w h theta", "grasp score"]
+    if poses is not None:
+        headers += ["grasp point (m)", "opening (m)"]
+    rows = []
+    for k, obj in enumerate(result.objects):
+        if obj.score < min_score:
+            continue
+        grasp = " ".join(f"{v:.1f}" for v in obj.grasps[0]) if len(obj.grasps) else "-"
+        row = [obj.name or "object", obj.score, " ".join(f"{v:.0f}" for v in obj.box), grasp,
+               float(obj.grasp_scores[0]) if len(obj.grasps) else float("nan")]
+        if poses is not None:
+            pose = poses[k][0] if poses[k] else None
+            row += [" ".join(f"{v:.3f}" for v in pose["position"]) if pose else "-",
+                    pose["width"] if pose else float("nan")]
+        rows.append(tuple(row))
+    return headers, rows

@@ -1,0 +1,60 @@
+"""``roigd sim-grasp``: the simulated robot experiment (detect, choose, execute, count)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from roigd.cli.output import emit_json, format_table
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "sim-grasp", help="simulated robot grasping benchmark (pybullet)",
+        description="Build scenes in pybullet (one object alone, or a target among objects that touch or lie on "
+                    "each other), render RGB-D, ask for the target's class, detect, choose the grasp as the paper "
+                    "does, compute its 3-D pose and execute it with a simulated gripper. Reports per class and in "
+                    "total the prediction success (the chosen grasp lies on the target) and the grasp success "
+                    "(the target lifted at least 10 cm and held, nothing else lifted).")
+    parser.add_argument("--scenes", choices=("single", "multi"), default="single", help="scene kind (single)")
+    parser.add_argument("--trials", type=int, default=80, help="number of trials (80)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the scenes (0)")
+    parser.add_argument("--checkpoint", type=Path, help="checkpoint file (default: the shipped default model)")
+    parser.add_argument("--oracle", action="store_true",
+                        help="use the labelled grasps instead of a network (validates the experiment itself)")
+    parser.add_argument("--size", default="640x480", metavar="WxH", help="rendered image size (640x480)")
+    parser.add_argument("--picture", type=Path, metavar="FILE.png", help="write a picture of the first trials")
+    parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device of the network (cpu)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from roigd.api import Detector, write_png
+    from roigd.cli.synth import parse_size
+    from roigd.robot.sim_grasp import SimGraspConfig, sim_grasp
+
+    width, height = parse_size(args.size)
+    config = SimGraspConfig(scenes=args.scenes, trials=args.trials, seed=args.seed, width=width, height=height,
+                            oracle=args.oracle, pictures=6 if args.picture else 0)
+    config.validate()
+    detector = None if args.oracle else Detector.load(args.checkpoint, device=args.device)
+    result = sim_grasp(config, detector)
+    if args.picture and result.picture is not None:
+        write_png(args.picture, result.picture)
+    summary = result.report.to_dict()
+    if args.json:
+        emit_json(summary)
+        return 0
+    rows = [(name, row["trials"], _percent(row["prediction_success"]), _percent(row["grasp_success"]))
+            for name, row in summary["by_class"].items()]
+    rows.append(("total", summary["trials"], _percent(summary["prediction_success"]),
+                 _percent(summary["grasp_success"])))
+    print(f"sim-grasp: {summary['scenes']} scenes, {summary['mode']}, seed {summary['seed']}")
+    print(format_table(["target", "trials", "prediction success", "grasp success"], rows))
+    print("outcomes: " + ", ".join(f"{k} {v}" for k, v in summary["outcomes"].items()))
+    return 0
+
+
+def _percent(share: float) -> str:
+    return f"{100 * share:.1f}%"

@@ -1,0 +1,264 @@
+"""The simulated robot experiment (``roigd sim-grasp``), after the paper's robot table.
+
+Each trial, in a fresh pybullet world (:mod:`roigd.robot.sim_scene`):
+
+1. build a scene (``single``: one object; ``multi``: the target among objects
+   that touch or lie on each other, the target touching one of them unless
+   ``TOUCHING_ATTEMPTS`` scenes in a row offered none) and render RGB-D from
+   the scene's camera;
+2. ask for the target's class; detect (the network through
+   :class:`roigd.api.Detector`, or with ``oracle`` the labelled ground-truth
+   grasps, all with score 1, to validate the experiment itself);
+3. choose the grasp with :meth:`roigd.api.DetectionResult.grasp_for` (the
+   paper's rule); *prediction success*: a grasp was chosen and its centre
+   lies on the target's visible mask;
+4. turn it into a 3-D pose from the depth image and the camera
+   (:func:`roigd.robot.pose.camera_grasp_pose`, top-down approach in the
+   world frame), execute it with the simulated gripper (approach, close,
+   lift 15 cm); *grasp success*: the target rose at least 10 cm, is held
+   between the fingers, and no other object rose more than 3 cm.
+
+Trial ``t`` draws everything from ``SeedSequence([seed, kind, t, attempt])``:
+the same seed gives the same scenes for the network and for the oracle.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+import tempfile
+from collections import Counter, defaultdict
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from roigd.api import DetectedObject, DetectionResult, Detector, GraspChoice
+from roigd.errors import DataError, UsageError
+from roigd.robot.pose import Intrinsics, camera_grasp_pose
+from roigd.robot.sim_scene import SCENE_KINDS, TrialScene, build_trial_scene
+from roigd.synth.gripper import Gripper, GraspOutcome
+from roigd.synth.grasps import LabelConfig
+from roigd.synth.objects import CATEGORIES
+from roigd.synth.pose import PoseConfig
+from roigd.viz import DrawnObject, draw_objects
+
+MAX_ATTEMPTS = 20
+"""Scenes drawn per trial before giving up on finding a graspable target."""
+
+TOUCHING_ATTEMPTS = 10
+"""In ``multi`` runs, the first attempts of a trial require a target that touches another object."""
+
+
+@dataclass(frozen=True)
+class SimGraspConfig:
+    """A sim-grasp run.
+
+    scenes: "single" or "multi". trials: number of trials. seed: the run's seed.
+    width, height: rendered image size (pixels).
+    oracle: use the labelled grasps instead of a network.
+    min_score: grasp-score threshold of :meth:`DetectionResult.grasp_for`.
+    pictures: trials drawn in the picture (the first ones).
+    labels: grasp labelling and the gripper (its ``gripper`` is the one executed).
+    """
+
+    scenes: str = "single"
+    trials: int = 20
+    seed: int = 0
+    width: int = 640
+    height: int = 480
+    oracle: bool = False
+    min_score: float = 0.5
+    pictures: int = 6
+    labels: LabelConfig = field(default_factory=LabelConfig)
+
+    def validate(self) -> None:
+        if self.scenes not in SCENE_KINDS:
+            raise UsageError(f"--scenes must be one of {', '.join(SCENE_KINDS)}, got {self.scenes!r}")
+        if self.trials < 1:
+            raise UsageError(f"--trials must be at least 1, got {self.trials}")
+        if not (32 <= self.width <= 4096 and 32 <= self.height <= 4096):
+            raise UsageError(f"image size {self.width}x{self.height} out of range (32..4096 pixels a side)")
+
+
+@dataclass(frozen=True)
+class SimTrial:
+    """One trial.
+
+    target: the class asked for. objects: visible objects in the scene.
+    touching: the target touched another object. predicted: the chosen grasp
+    lies on the target. success: the target was lifted and held, nothing else.
+    reason: "lifted", "no grasp chosen", "no depth", "not held",
+    "lifted another object" or "lifted too little". rise: target rise (metres).
+    grasp: the chosen (x, y, w, h, theta) or None.
+    """
+
+    index: int
+    target: str
+    objects: int
+    touching: bool
+    predicted: bool
+    success: bool
+    reason: str
+    rise: float
+    grasp: tuple[float, ...] | None
+
+
+@dataclass
+class SimGraspReport:
+    """The trials of a run and their summary (:meth:`to_dict`)."""
+
+    config: SimGraspConfig
+    trials: list[SimTrial] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        """Per class and in total: trials, prediction success and grasp success (shares in [0, 1])."""
+        by_class: dict[str, list[SimTrial]] = defaultdict(list)
+        for t in self.trials:
+            by_class[t.target].append(t)
+        return {
+            "scenes": self.config.scenes, "mode": "oracle" if self.config.oracle else "model",
+            "seed": self.config.seed, "size": [self.config.width, self.config.height],
+            **_summary(self.trials),
+            "outcomes": dict(sorted(Counter(t.reason for t in self.trials).items())),
+            "by_class": {name: _summary(rows) for name, rows in sorted(by_class.items())},
+            "trial_list": [asdict(t) for t in self.trials],
+        }
+
+
+def _summary(rows: list[SimTrial]) -> dict:
+    n = len(rows)
+    return {"trials": n,
+            "prediction_success": sum(t.predicted for t in rows) / n if n else float("nan"),
+            "grasp_success": sum(t.success for t in rows) / n if n else float("nan")}
+
+
+@dataclass
+class SimGraspResult:
+    """A run's report and a picture of its first trials (None when ``pictures`` is 0)."""
+
+    report: SimGraspReport
+    picture: Image.Image | None
+
+
+def oracle_result(trial: TrialScene) -> DetectionResult:
+    """The ground truth as a detection result: every visible object, its labelled grasps, scores 1."""
+    sample = trial.sample
+    objects = [DetectedObject(name=o.name, score=1.0, box=o.box, grasps=sample.annotation.grasps_of(k),
+                              grasp_scores=np.ones(sample.annotation.grasps_of(k).shape[0]))
+               for k, o in enumerate(sample.objects)]
+    names = tuple(sorted({o.name for o in sample.objects}))
+    return DetectionResult(objects=objects, image=sample.image, depth=sample.depth, class_names=names)
+
+
+def _on_target(choice: GraspChoice | None, trial: TrialScene) -> bool:
+    if choice is None:
+        return False
+    u, v = int(round(choice.grasp[0])), int(round(choice.grasp[1]))
+    mask = trial.target_mask
+    return bool(0 <= v < mask.shape[0] and 0 <= u < mask.shape[1] and mask[v, u])
+
+
+def _reason(outcome: GraspOutcome) -> str:
+    if outcome.success:
+        return "lifted"
+    if outcome.lifted_others:
+        return "lifted another object"
+    return "not held" if not outcome.held else "lifted too little"
+
+
+def _execute(client: int, trial: TrialScene, grasp: np.ndarray, config: SimGraspConfig) -> tuple[str, float, bool]:
+    cam = trial.scene.camera
+    intrinsics = Intrinsics(fx=float(cam.K[0, 0]), fy=float(cam.K[1, 1]), cx=float(cam.K[0, 2]),
+                            cy=float(cam.K[1, 2]), width=cam.width, height=cam.height)
+    try:
+        pose = camera_grasp_pose(grasp, trial.rendering.depth, intrinsics, cam.cam_to_world, PoseConfig())
+    except DataError:
+        return "no depth", 0.0, False
+    gripper = Gripper.create(client, config.labels.gripper)
+    outcome = gripper.execute(pose.matrix, pose.width, trial.target_body, list(trial.other_bodies))
+    return _reason(outcome), outcome.owner_rise, outcome.success
+
+
+def run_trial(client: int, index: int, config: SimGraspConfig, detector: Detector | None,
+              texture_dir: Path) -> tuple[SimTrial, TrialScene, GraspChoice | None]:
+    """Build trial ``index``'s scene, detect, choose, execute (see the module docstring)."""
+    kind_code = SCENE_KINDS.index(config.scenes)
+    for attempt in range(MAX_ATTEMPTS):
+        rng = np.random.default_rng(np.random.SeedSequence([int(config.seed), kind_code, index, attempt]))
+        touching = config.scenes == "multi" and attempt < TOUCHING_ATTEMPTS
+        trial = build_trial_scene(client, config.scenes, rng, texture_dir, config.width, config.height,
+                                  config.labels, require_touching=touching)
+        if trial is not None:
+            break
+    else:
+        raise DataError(None, f"trial {index}: no scene with a graspable target in {MAX_ATTEMPTS} attempts")
+    if detector is None:
+        result = oracle_result(trial)
+    else:
+        result = detector(trial.rendering.rgb, depth=trial.rendering.depth)
+    choice = result.grasp_for(trial.target_name, config.min_score)
+    if choice is None:
+        reason, rise, success = "no grasp chosen", 0.0, False
+    else:
+        reason, rise, success = _execute(client, trial, choice.grasp, config)
+    row = SimTrial(index=index, target=trial.target_name, objects=len(trial.sample.objects),
+                   touching=trial.touching, predicted=_on_target(choice, trial), success=success, reason=reason,
+                   rise=rise, grasp=None if choice is None else tuple(float(v) for v in choice.grasp))
+    return row, trial, choice
+
+
+def trial_picture(trial: TrialScene, row: SimTrial, choice: GraspChoice | None) -> Image.Image:
+    """The trial's image with the target's box and the chosen grasp, captioned with the outcome."""
+    grasps = np.zeros((0, 5)) if choice is None else choice.grasp[None]
+    box = trial.sample.objects[trial.target].box
+    verdict = "OK" if row.success else row.reason
+    return draw_objects(trial.rendering.rgb, [DrawnObject(box=box, label=f"{row.target}: {verdict}",
+                                                          grasps=grasps)])
+
+
+def picture_grid(pictures: list[Image.Image], columns: int = 3) -> Image.Image:
+    """The pictures (all one size) tiled left to right, top to bottom, on white."""
+    w, h = pictures[0].size
+    rows = -(-len(pictures) // columns)
+    cols = min(columns, len(pictures))
+    grid = Image.new("RGB", (cols * w, rows * h), (255, 255, 255))
+    for k, picture in enumerate(pictures):
+        grid.paste(picture, ((k % columns) * w, (k // columns) * h))
+    return grid
+
+
+def sim_grasp(config: SimGraspConfig, detector: Detector | None = None, progress: bool = True) -> SimGraspResult:
+    """Run ``config.trials`` trials with ``detector`` (None: requires ``config.oracle``)."""
+    import pybullet as p
+    from tqdm import tqdm
+
+    from roigd.synth.scene import connect
+
+    config.validate()
+    if detector is None and not config.oracle:
+        raise UsageError("sim-grasp needs a detector unless it runs in oracle mode")
+    if detector is not None and not config.oracle:
+        unknown = [name for name in CATEGORIES if name not in detector.class_names]
+        if unknown:
+            raise UsageError(f"the model does not know the synthetic classes {', '.join(unknown)}: "
+                             "sim-grasp needs a model trained on `roigd synth` scenes")
+    report = SimGraspReport(config=config)
+    pictures: list[Image.Image] = []
+    client = connect()
+    texture_dir = Path(tempfile.mkdtemp(prefix="roigd-sim-grasp-"))
+    bar = tqdm(total=config.trials, unit="trial", desc=f"sim-grasp {config.scenes}", file=sys.stderr,
+               disable=not progress)
+    try:
+        for index in range(config.trials):
+            row, trial, choice = run_trial(client, index, config, None if config.oracle else detector, texture_dir)
+            report.trials.append(row)
+            if len(pictures) < config.pictures:
+                pictures.append(trial_picture(trial, row, choice))
+            bar.update()
+    finally:
+        bar.close()
+        p.disconnect(client)
+        shutil.rmtree(texture_dir, ignore_errors=True)
+    return SimGraspResult(report=report, picture=picture_grid(pictures) if pictures else None)

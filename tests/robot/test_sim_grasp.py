@@ -1,0 +1,70 @@
+"""The simulated robot experiment: oracle runs succeed, a network run keeps the schema."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from roigd.api import Detector
+from roigd.cli.main import main
+from roigd.data.torch_dataset import LabelMap
+from roigd.errors import UsageError
+from roigd.model.config import ModelConfig
+from roigd.model.factory import build_model
+from roigd.robot.sim_grasp import SimGraspConfig, sim_grasp
+from roigd.synth.objects import CATEGORIES
+from roigd.train.checkpoint import Checkpoint, save_checkpoint
+
+pytest.importorskip("pybullet")
+
+SUMMARY_KEYS = {"trials", "prediction_success", "grasp_success"}
+
+
+def _check_schema(summary: dict, trials: int) -> None:
+    assert SUMMARY_KEYS <= set(summary) and summary["trials"] == trials
+    assert sum(row["trials"] for row in summary["by_class"].values()) == trials
+    assert sum(summary["outcomes"].values()) == trials and len(summary["trial_list"]) == trials
+    for row in summary["by_class"].values():
+        assert set(row) == SUMMARY_KEYS and 0 <= row["grasp_success"] <= row["trials"]
+
+
+def test_oracle_single_and_multi_grasp_their_targets():
+    single = sim_grasp(SimGraspConfig(scenes="single", trials=2, width=160, height=120, oracle=True, pictures=2),
+                       progress=False)
+    summary = single.report.to_dict()
+    _check_schema(summary, 2)
+    assert summary["prediction_success"] == 1.0 and summary["grasp_success"] == 1.0
+    assert single.picture.size == (320, 120)
+    multi = sim_grasp(SimGraspConfig(scenes="multi", trials=1, width=160, height=120, oracle=True, pictures=0),
+                      progress=False).report
+    assert multi.trials[0].objects >= 2 and multi.trials[0].predicted
+    again = sim_grasp(SimGraspConfig(scenes="single", trials=2, width=160, height=120, oracle=True, pictures=0),
+                      progress=False).report
+    assert [t.grasp for t in again.trials] == [t.grasp for t in single.report.trials]  # deterministic
+
+
+def test_untrained_network_run_and_cli(tiny_checkpoint, tmp_path, capsys):
+    torch.set_num_threads(1)
+    ckpt = tiny_checkpoint(tmp_path / "tiny.pt", CATEGORIES)
+    assert main(["sim-grasp", "--trials", "2", "--size", "160x120", "--checkpoint", str(ckpt), "--json",
+                 "--picture", str(tmp_path / "trials.png")]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    _check_schema(summary, 2)
+    assert summary["mode"] == "model" and (tmp_path / "trials.png").is_file()
+    for trial in summary["trial_list"]:
+        assert trial["predicted"] in (True, False) and (trial["grasp"] is None or len(trial["grasp"]) == 5)
+
+
+def test_bad_arguments(tmp_path, capsys):
+    assert main(["sim-grasp", "--oracle", "--trials", "0"]) == 2
+    assert "--trials" in capsys.readouterr().err
+    names = LabelMap(("ball", "mug"))
+    config = ModelConfig(backbone="resnet18", weights=None, norm_layer="gn", min_size=64, max_size=96,
+                         object_head="light", light_channels=16, light_representation=32)
+    path = tmp_path / "other.pt"
+    save_checkpoint(path, Checkpoint(model_kind="roigd", model_config=config.to_dict(), label_map=names.to_dict(),
+                                     step=0, model=build_model("roigd", 2, config).state_dict()))
+    with pytest.raises(UsageError, match="does not know the synthetic classes"):
+        sim_grasp(SimGraspConfig(trials=1), Detector.load(path), progress=False)
