@@ -90,7 +90,7 @@ def test_same_seed_same_files_with_two_workers(small_set, small_run, tmp_path):
     ({"scene": SceneConfig(min_objects=5, max_objects=3)}, "impossible"),
     ({"scene": SceneConfig(width=0, height=240)}, "size"),
     ({"scenes": 0}, "scenes"),
-    ({"test_fraction": 1.0}, "test-fraction"),
+    ({"test_fraction": 1.5}, "test-fraction"),
 ])
 def test_bad_arguments(change, message, tmp_path):
     config = dataclasses.replace(SynthConfig(scenes=1), **change)

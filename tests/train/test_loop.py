@@ -118,6 +118,22 @@ def test_checkpoint_round_trip_keeps_everything(tiny_train, tmp_path):
     assert again.optimizer["param_groups"][0]["lr"] == ckpt.optimizer["param_groups"][0]["lr"]
 
 
+def test_export_drops_training_state_and_keeps_outputs(tiny_train, tiny_test, tmp_path):
+    from roigd.cli.main import main
+
+    train(_spec(tiny_train, val_every=0, steps=1), tiny_train, None, tmp_path / "run", QUIET)
+    assert main(["export", str(tmp_path / "run" / "latest.pt"), str(tmp_path / "slim.pt")]) == 0
+    slim, full = load_checkpoint(tmp_path / "slim.pt"), load_checkpoint(tmp_path / "run" / "latest.pt")
+    assert slim.optimizer is None and slim.rng is None and full.optimizer is not None
+    assert (tmp_path / "slim.pt").stat().st_size < (tmp_path / "run" / "latest.pt").stat().st_size
+    _assert_same_weights(slim.model, full.model)
+    image = [torch.rand(3, 64, 80)]
+    with torch.no_grad():
+        a = load_model(tmp_path / "slim.pt").model(image)[0]
+        b = load_model(tmp_path / "run" / "latest.pt").model(image)[0]
+    assert torch.equal(a["boxes"], b["boxes"]) and torch.equal(a["grasps"], b["grasps"])
+
+
 @pytest.mark.parametrize("kind", ["fcgn", "faster-rcnn", "cascade"])
 def test_baselines_train_and_load(tiny_train, tiny_test, tmp_path, kind):
     spec = _spec(tiny_train, kind=kind, steps=1, val_every=1, checkpoint_every=1)

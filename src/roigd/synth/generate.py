@@ -88,8 +88,8 @@ def validate(config: SynthConfig, out: Path) -> None:
                          f"{MIN_SIZE}..{MAX_SIZE} pixels")
     if sc.overlap not in OVERLAP_LEVELS:
         raise UsageError(f"--overlap must be one of {', '.join(OVERLAP_LEVELS)}, got {sc.overlap!r}")
-    if not 0.0 <= config.test_fraction < 1.0:
-        raise UsageError(f"--test-fraction must be in [0, 1), got {config.test_fraction}")
+    if not 0.0 <= config.test_fraction <= 1.0:
+        raise UsageError(f"--test-fraction must be in [0, 1], got {config.test_fraction}")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"output folder {out} is a file")

@@ -14,9 +14,10 @@ It holds no pickled classes, so it loads with ``torch.load(weights_only=True)``.
 
 from __future__ import annotations
 
+
 import pickle
 import zipfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -98,6 +99,18 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
                       label_map=data["label_map"], step=int(data["step"]), model=data["model"],
                       train_config=data.get("train_config"), optimizer=data.get("optimizer"),
                       scheduler=data.get("scheduler"), rng=data.get("rng"), metrics=data.get("metrics") or {})
+
+
+def export_checkpoint(source: str | Path, target: str | Path) -> Checkpoint:
+    """Write ``source`` without optimiser, scheduler and RNG states to ``target`` (for shipping).
+
+    The result loads with :func:`load_model` like the original and gives the
+    same outputs; it cannot be resumed from. Returns what was written.
+    """
+    full = load_checkpoint(source)
+    slim = replace(full, optimizer=None, scheduler=None, rng=None)
+    save_checkpoint(target, slim)
+    return slim
 
 
 @dataclass
