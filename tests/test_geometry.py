@@ -172,3 +172,13 @@ def test_points_and_box_helpers() -> None:
 def test_bad_shape_is_rejected() -> None:
     with pytest.raises(ValueError):
         geo.as_grasps(np.zeros((3, 4)))
+
+
+@settings(max_examples=40)
+@given(st.tuples(st.floats(-10, 50), st.floats(-10, 40), st.floats(1.0, 30.0), st.floats(1.0, 20.0), angle))
+def test_grasp_mask_equals_testing_every_pixel(t: tuple) -> None:
+    g = np.array(t, dtype=np.float64)
+    shape = (32, 40)
+    ys, xs = np.mgrid[0:shape[0], 0:shape[1]]
+    every = geo.points_in_grasps(np.stack([xs.ravel(), ys.ravel()], axis=1), g).reshape(shape)
+    assert np.array_equal(geo.grasp_mask(g, shape), every)

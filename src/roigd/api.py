@@ -22,7 +22,6 @@ input mode is ``rgd`` or ``rgbd``. Boxes ``x1, y1, x2, y2`` and grasps
 
 from __future__ import annotations
 
-import io
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,7 +33,6 @@ from roigd.data.io import check_same_size, read_depth_png_mm, read_depth_tiff, r
 from roigd.data.torch_dataset import AGNOSTIC_NAME, LabelMap, compose_input
 from roigd.errors import DataError, UsageError
 from roigd.evaluation.predictions import Detection, ImagePredictions
-from roigd.fileio import atomic_write_bytes
 from roigd.train.checkpoint import LoadedModel, load_model
 from roigd.train.evaluate import resolve_checkpoint, to_image_predictions
 
@@ -134,13 +132,6 @@ class DetectionResult:
         return ImagePredictions(image_id=image_id, detections=[
             Detection(label=o.name, score=o.score, box=None if o.name is None else o.box, grasps=o.grasps,
                       grasp_scores=o.grasp_scores) for o in self.objects])
-
-
-def write_png(path: str | Path, image: Image.Image) -> None:
-    """Write a PIL image as PNG, atomically (a crash leaves no half-written file)."""
-    buffer = io.BytesIO()
-    image.save(buffer, format="PNG")
-    atomic_write_bytes(path, buffer.getvalue())
 
 
 def as_rgb(image: ImageInput) -> np.ndarray:

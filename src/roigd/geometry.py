@@ -116,12 +116,28 @@ def points_in_grasps(points: np.ndarray, grasps: np.ndarray) -> np.ndarray:
     return (np.abs(along_w) <= g[:, 2:3] / 2.0 + _EPS) & (np.abs(along_h) <= g[:, 3:4] / 2.0 + _EPS)
 
 
+def grasp_pixels(grasp: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(P, 2) int pixels (x, y) of an (H, W) image whose centres lie inside one grasp.
+
+    Only the pixels of the rectangle's bounding box are tested.
+    """
+    height, width = shape
+    corners = grasps_to_corners(grasp)[0]
+    lo = np.maximum(np.floor(corners.min(axis=0)).astype(int), 0)
+    hi = np.minimum(np.ceil(corners.max(axis=0)).astype(int), [width - 1, height - 1])
+    if np.any(hi < lo):
+        return np.zeros((0, 2), dtype=int)
+    ys, xs = np.mgrid[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1]
+    pts = np.stack([xs.ravel(), ys.ravel()], axis=1)
+    return pts[points_in_grasps(pts, grasp)[0]]
+
+
 def grasp_mask(grasp: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """Boolean (H, W) mask of the pixel centres that lie inside one grasp."""
-    height, width = shape
-    ys, xs = np.mgrid[0:height, 0:width]
-    pts = np.stack([xs.ravel(), ys.ravel()], axis=1)
-    return points_in_grasps(pts, grasp).reshape(height, width)
+    mask = np.zeros(shape, dtype=bool)
+    pixels = grasp_pixels(grasp, shape)
+    mask[pixels[:, 1], pixels[:, 0]] = True
+    return mask
 
 
 # ----------------------------------------------------------------------------

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from roigd.fileio import atomic_open
 from roigd.geometry import as_grasps, grasps_to_corners
 from roigd.records import Annotation
 
@@ -79,6 +81,12 @@ def draw_objects(image: np.ndarray | Image.Image, objects: Sequence[DrawnObject]
             draw.rectangle([left, top - lift, right + 2, bottom - lift], fill=colour)
             draw.text((x1 + 1, y1 - lift), obj.label, fill=(0, 0, 0), font=font)
     return canvas
+
+
+def save_png(path: str | Path, image: Image.Image) -> None:
+    """Write a picture as PNG, atomically (a crash leaves no half-written file)."""
+    with atomic_open(path, "wb") as handle:
+        image.save(handle, format="PNG")
 
 
 def annotation_objects(annotation: Annotation) -> list[DrawnObject]:

@@ -24,7 +24,8 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from roigd.api import Detector, write_png
+    from roigd.api import Detector
+    from roigd.viz import save_png
     from roigd.cli.predict import object_rows
     from roigd.robot.sim_scene import render_one_scene
 
@@ -32,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     detector = Detector.load(args.checkpoint, device=args.device)
     scene, rendering = render_one_scene(args.seed, "multi")
     result = detector(rendering.rgb, depth=rendering.depth)
-    write_png(args.out, result.draw(min_score=args.min_score))
+    save_png(args.out, result.draw(min_score=args.min_score))
     seconds = time.perf_counter() - start
     in_scene = sorted(o.spec.category for o in scene.objects)
     if args.json:

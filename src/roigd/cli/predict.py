@@ -51,7 +51,8 @@ def _check_args(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from roigd.api import Detector, as_depth, as_rgb, write_png
+    from roigd.api import Detector, as_depth, as_rgb
+    from roigd.viz import save_png
     from roigd.evaluation.predictions import to_json_dict, write_predictions
     from roigd.robot.pose import load_intrinsics, result_poses
 
@@ -69,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
         if intrinsics is not None:
             poses[path.stem] = result_poses(result.objects, depth, intrinsics, source=args.depth[k])
         if args.out is not None:
-            write_png(args.out / f"{path.stem}.png", result.draw(min_score=args.min_score))
+            save_png(args.out / f"{path.stem}.png", result.draw(min_score=args.min_score))
         tables.append((path, object_rows(result, poses.get(path.stem), args.min_score)))
     if args.out is not None:
         write_predictions(args.out / "predictions.json", predictions)

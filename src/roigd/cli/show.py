@@ -7,8 +7,7 @@ from pathlib import Path
 
 from roigd.data.registry import FORMATS, open_dataset
 from roigd.errors import UsageError
-from roigd.fileio import atomic_open
-from roigd.viz import annotation_objects, draw_objects
+from roigd.viz import annotation_objects, draw_objects, save_png
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -36,8 +35,7 @@ def run(args: argparse.Namespace) -> int:
         image_id = dataset.ids[args.index]
     sample = dataset.load_sample(image_id)
     picture = draw_objects(sample.image, annotation_objects(sample.annotation))
-    with atomic_open(args.out, "wb") as handle:
-        picture.save(handle, format="PNG")
+    save_png(args.out, picture)
     n = len(sample.objects)
     print(f"{args.out}: {image_id}, {n} object{'s' * (n != 1)}, {len(sample.grasps)} grasps")
     return 0

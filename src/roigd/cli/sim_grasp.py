@@ -30,7 +30,8 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from roigd.api import Detector, write_png
+    from roigd.api import Detector
+    from roigd.viz import save_png
     from roigd.cli.synth import parse_size
     from roigd.robot.sim_grasp import SimGraspConfig, sim_grasp
 
@@ -41,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     detector = None if args.oracle else Detector.load(args.checkpoint, device=args.device)
     result = sim_grasp(config, detector)
     if args.picture and result.picture is not None:
-        write_png(args.picture, result.picture)
+        save_png(args.picture, result.picture)
     summary = result.report.to_dict()
     if args.json:
         emit_json(summary)

@@ -35,10 +35,10 @@ import numpy as np
 from scipy.ndimage import distance_transform_edt
 
 from roigd.errors import DataError
-from roigd.geometry import angle_difference, points_in_grasps
+from roigd.geometry import angle_difference, grasp_pixels, points_in_grasps
 from roigd.synth.camera import intersect_horizontal_plane, pixels_to_world, world_to_pixels
 from roigd.synth.gripper import GripperConfig, matrix_to_quaternion, tip_target
-from roigd.synth.pose import GraspPose, grasp_to_pose, rectangle_pixels
+from roigd.synth.pose import GraspPose, grasp_to_pose
 from roigd.synth.scene import Rendering, Scene
 
 
@@ -266,7 +266,7 @@ def _try_candidate(client: int, view: _View, owner: int, owner_pixels: np.ndarra
     if opening > g.max_opening or opening / 2 + g.finger_thickness + cfg.clearance > nearest_other:
         return None
     rect = _image_rectangle(point, closing, jaw, opening, g.finger_width, centre_px, K, c2w)
-    pix = rectangle_pixels(rect[None], seg.shape)
+    pix = grasp_pixels(rect[None], seg.shape)
     ids = seg[pix[:, 1], pix[:, 0]]
     if np.any((ids >= 0) & (ids != owner) & (ids != view.table_body)):
         return None

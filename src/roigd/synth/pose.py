@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from roigd.errors import DataError
-from roigd.geometry import as_grasps, grasps_to_corners, points_in_grasps
+from roigd.geometry import as_grasps, grasp_pixels, grasps_to_corners
 from roigd.synth.camera import pixel_rays, pixels_to_world
 
 APPROACH_MODES = ("vertical", "ray", "normal")
@@ -76,18 +76,6 @@ class GraspPose:
         return self.rotation[:, 2]
 
 
-def rectangle_pixels(grasp: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """(P, 2) integer pixels (u, v) whose centres lie inside the rectangle."""
-    corners = grasps_to_corners(grasp)[0]
-    lo = np.maximum(np.floor(corners.min(axis=0)).astype(int), 0)
-    hi = np.minimum(np.ceil(corners.max(axis=0)).astype(int), [shape[1] - 1, shape[0] - 1])
-    if np.any(hi < lo):
-        return np.zeros((0, 2), dtype=int)
-    vs, us = np.mgrid[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1]
-    pts = np.stack([us.ravel(), vs.ravel()], axis=1)
-    return pts[points_in_grasps(pts, grasp)[0]]
-
-
 def _surface_normal(depth: np.ndarray, centre: np.ndarray, centre_point: np.ndarray, K: np.ndarray,
                     cam_to_world: np.ndarray, radius: int) -> np.ndarray | None:
     """Mean unit surface normal (world, facing the camera) in a window around ``centre``."""
@@ -133,7 +121,7 @@ def grasp_to_pose(grasp: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_to_wo
         raise ValueError(f"approach must be one of {APPROACH_MODES} and fallback 'vertical' or 'ray', "
                          f"got {config.approach!r} / {config.fallback!r}")
     g = as_grasps(grasp)[:1]
-    pix = rectangle_pixels(g, depth.shape)
+    pix = grasp_pixels(g, depth.shape)
     z = depth[pix[:, 1], pix[:, 0]] if pix.size else np.zeros(0)
     valid = np.isfinite(z) & (z > 0)
     if not valid.any():

@@ -9,7 +9,7 @@ import numpy as np
 
 from roigd.data.vmrd import VMRDDataset
 from roigd.errors import DataError
-from roigd.geometry import box_iou, grasps_to_corners
+from roigd.geometry import box_iou
 from roigd.records import Annotation
 
 OVERLAP_IOU = 0.1
@@ -80,8 +80,8 @@ def dataset_stats(root: str | Path) -> dict:
 def draw_preview(root: str | Path, path: str | Path, count: int = 12, columns: int = 4) -> Path:
     """Contact sheet PNG of the first ``count`` scenes: boxes and grasps coloured by owner.
 
-    Grasps are drawn with their opening edges (where the fingers are) thick
-    and their jaw edges thin.
+    Each scene is drawn by :func:`roigd.viz.draw_objects`: grasps with their
+    opening edges (where the fingers are) thick and their jaw edges thin.
     """
     import matplotlib
 
@@ -89,29 +89,20 @@ def draw_preview(root: str | Path, path: str | Path, count: int = 12, columns: i
     import matplotlib.pyplot as plt
 
     from roigd.fileio import atomic_open
+    from roigd.viz import annotation_objects, draw_objects
 
     dataset = VMRDDataset(root)
     n = min(count, len(dataset))
     columns = max(1, min(columns, n))
     rows = max(1, -(-n // columns))
     fig, axes = plt.subplots(rows, columns, figsize=(4 * columns, 3.2 * rows), squeeze=False)
-    palette = plt.get_cmap("tab10")
     for ax in axes.ravel():
         ax.axis("off")
     for k in range(n):
         sample = dataset[k]
         ax = axes.ravel()[k]
-        ax.imshow(sample.image)
+        ax.imshow(draw_objects(sample.image, annotation_objects(sample.annotation)))
         ax.set_title(sample.image_id, fontsize=8)
-        for pos, obj in enumerate(sample.objects):
-            colour = palette(pos % 10)
-            x1, y1, x2, y2 = obj.box
-            ax.add_patch(plt.Rectangle((x1 - 0.5, y1 - 0.5), x2 - x1 + 1, y2 - y1 + 1, fill=False,
-                                       edgecolor=colour, linewidth=1.2))
-            ax.text(x1, y1 - 2, f"{obj.index}:{obj.name}", color=colour, fontsize=6)
-            for c in grasps_to_corners(sample.annotation.grasps_of(pos)):
-                for a, b, width in ((0, 1, 0.6), (1, 2, 2.0), (2, 3, 0.6), (3, 0, 2.0)):
-                    ax.plot([c[a, 0], c[b, 0]], [c[a, 1], c[b, 1]], color=colour, linewidth=width)
     fig.tight_layout()
     path = Path(path)
     with atomic_open(path, "wb") as handle:
