@@ -338,9 +338,13 @@ def centres_inside(grasps: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 
 
 def paired_box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
-    """IoU (N,) of axis-aligned boxes (x1, y1, x2, y2) row by row: (N, 4) and (N, 4)."""
-    a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 4)
-    b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 4)
+    """IoU of axis-aligned boxes (x1, y1, x2, y2) row by row: (N,) for (N, 4) and (N, 4).
+
+    Any shapes ``(..., 4)`` that broadcast together work; the result has
+    their broadcast shape without the last axis.
+    """
+    a = np.asarray(boxes_a, dtype=np.float64)
+    b = np.asarray(boxes_b, dtype=np.float64)
     wh = np.clip(np.minimum(a[..., 2:], b[..., 2:]) - np.maximum(a[..., :2], b[..., :2]), 0.0, None)
     inter = wh[..., 0] * wh[..., 1]
     union = (a[..., 2] - a[..., 0]) * (a[..., 3] - a[..., 1]) + (b[..., 2] - b[..., 0]) * (b[..., 3] - b[..., 1]) - inter
@@ -351,8 +355,7 @@ def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
     """IoU (N, M) of axis-aligned boxes (x1, y1, x2, y2) in pixels."""
     a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 4)
     b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 4)
-    n, m = a.shape[0], b.shape[0]
-    return paired_box_iou(np.repeat(a, m, axis=0), np.tile(b, (n, 1))).reshape(n, m)
+    return paired_box_iou(a[:, None, :], b[None, :, :])
 
 
 def grasps_bounding_box(grasps: np.ndarray) -> np.ndarray:
