@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from roigd.fileio import atomic_open
+from roigd.viz import save_png
 
 TABLE_KINDS = ("wood", "stone", "cloth", "plain")
 TEXTURE_SIZE = 256
@@ -101,6 +101,5 @@ def make_table_texture(look: TableLook, directory: Path) -> Path:
     if not path.exists():
         weight = texture_pattern(look)[..., None]
         rgb = (1 - weight) * np.asarray(look.rgb) + weight * np.asarray(look.rgb2)
-        with atomic_open(path, "wb") as handle:
-            Image.fromarray((rgb * 255).round().astype(np.uint8)).save(handle, format="PNG")
+        save_png(path, Image.fromarray((rgb * 255).round().astype(np.uint8)))
     return path
