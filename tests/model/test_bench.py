@@ -48,4 +48,4 @@ def test_cli_preset_with_overrides(capsys) -> None:
     assert code == 0
     data = json.loads(capsys.readouterr().out)
     assert data["network_input"] == "min 64 / max 96" and data["grasp_head_channels"] == 32
-    assert data["object_head"] == "light" and data["backbone"] == "resnet18" and data["norm_layer"] == "gn"
+    assert data["object_head"] == "light" and data["backbone"] == "efficientnet_lite0" and data["norm_layer"] == "gn"

@@ -37,7 +37,8 @@ def test_paper_presets_follow_the_paper():
     assert vmrd.model.backbone == "resnet101" and vmrd.model.min_size == 600 and vmrd.train.lr == 0.002
     assert cornell.model.min_size == 800 and cornell.train.agnostic_labels and cornell.train.lr_decay == 0.0002
     assert get_preset("jacquard").model.input_mode == "rgd"
-    assert synth.model.backbone == "resnet18" and synth.model.roi_batch_size_per_image == 64
+    assert synth.model.backbone == "efficientnet_lite0" and synth.model.weights == "imagenet"
+    assert synth.model.roi_batch_size_per_image == 64 and synth.model.resolved_mean_std == ((0.5,) * 3, (0.5,) * 3)
     with pytest.raises(UsageError, match="unknown preset"):
         get_preset("nope")
 

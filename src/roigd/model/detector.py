@@ -28,7 +28,7 @@ from torchvision.models.detection.rpn import AnchorGenerator, RegionProposalNetw
 from torchvision.ops import MultiScaleRoIAlign, boxes as box_ops
 
 from roigd.errors import UsageError
-from roigd.model.backbone import ResNetParts, build_resnet
+from roigd.model.backbone import BackboneParts, build_backbone
 from roigd.model.config import ModelConfig
 from roigd.model.object_head import build_object_head
 from roigd.model.transform import GraspRCNNTransform
@@ -39,13 +39,13 @@ FEATURE_NAME = "0"
 
 @dataclass
 class DetectorParts:
-    """Transform, C4 body, RPN and RoIHeads of one detector (plus the ResNet it came from)."""
+    """Transform, C4 body, RPN and RoIHeads of one detector (plus the backbone it came from)."""
 
     transform: GraspRCNNTransform
     backbone: nn.Module
     rpn: RegionProposalNetwork
     roi_heads: RoIHeads
-    resnet: ResNetParts
+    backbone_parts: BackboneParts
 
 
 def build_rpn(config: ModelConfig, in_channels: int) -> RegionProposalNetwork:
@@ -65,8 +65,8 @@ def build_rpn(config: ModelConfig, in_channels: int) -> RegionProposalNetwork:
 
 def build_detector_parts(num_classes: int, config: ModelConfig, load_weights: bool = True) -> DetectorParts:
     """All parts of a C4 Faster R-CNN for ``num_classes`` foreground classes."""
-    resnet = build_resnet(config, load_weights)
-    head, head_width = build_object_head(config, resnet)
+    parts = build_backbone(config, load_weights)
+    head, head_width = build_object_head(config, parts)
     roi_heads = RoIHeads(
         box_roi_pool=MultiScaleRoIAlign([FEATURE_NAME], output_size=config.roi_size,
                                         sampling_ratio=config.roi_sampling_ratio),
@@ -78,8 +78,9 @@ def build_detector_parts(num_classes: int, config: ModelConfig, load_weights: bo
         bbox_reg_weights=None,
         score_thresh=config.box_score_thresh, nms_thresh=config.box_nms_thresh,
         detections_per_img=config.detections_per_img)
-    return DetectorParts(transform=GraspRCNNTransform(config), backbone=resnet.body,
-                         rpn=build_rpn(config, resnet.c4_channels), roi_heads=roi_heads, resnet=resnet)
+    return DetectorParts(transform=GraspRCNNTransform(config), backbone=parts.body,
+                         rpn=build_rpn(config, parts.c4_channels), roi_heads=roi_heads,
+                         backbone_parts=parts)
 
 
 @dataclass

@@ -26,7 +26,7 @@ import torch
 from torch import Tensor, nn
 
 from roigd.errors import UsageError
-from roigd.model.backbone import build_resnet, norm_layer_factory
+from roigd.model.backbone import build_backbone, norm_layer_factory
 from roigd.model.config import ModelConfig
 from roigd.model.grasp_coder import GraspCoder, scale_grasps
 from roigd.model.grasp_head import GraspHead
@@ -49,14 +49,14 @@ class FCGN(nn.Module):
 
     def __init__(self, num_classes: int, config: ModelConfig, load_weights: bool = True) -> None:
         super().__init__()
-        resnet = build_resnet(config, load_weights)
+        parts = build_backbone(config, load_weights)
         self.num_classes = num_classes
         self.config = config
         self.transform = GraspRCNNTransform(config)
-        self.backbone = resnet.body
-        c4 = resnet.c4_channels
-        self.grasp_head = GraspHead(c4, config.grasp_width(c4), resnet.block, config.grasp_residual_blocks,
-                                    config.grasp_angles, norm_layer_factory(config.resolved_norm_layer))
+        self.backbone = parts.body
+        c4 = parts.c4_channels
+        self.grasp_head = GraspHead(c4, config.grasp_width(c4), parts.block, config.grasp_residual_blocks,
+                                    config.grasp_angles, norm_layer_factory(config.head_norm_layer))
         self.coder = GraspCoder(config.grasp_anchor_size, config.grasp_angles, config.grasp_target_std)
 
     def forward(self, images: list[Tensor], targets: list[dict[str, Tensor]] | None = None):

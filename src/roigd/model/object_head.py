@@ -18,7 +18,7 @@ from __future__ import annotations
 from torch import Tensor, nn
 from torchvision.models.detection.faster_rcnn import TwoMLPHead
 
-from roigd.model.backbone import ResNetParts
+from roigd.model.backbone import BackboneParts
 from roigd.model.config import ModelConfig
 
 
@@ -46,7 +46,7 @@ class LightHead(nn.Module):
         return self.mlp(self.reduce(features))
 
 
-def build_object_head(config: ModelConfig, parts: ResNetParts) -> tuple[nn.Module, int]:
+def build_object_head(config: ModelConfig, parts: BackboneParts) -> tuple[nn.Module, int]:
     """The configured object head and the width of its output features."""
     if config.object_head == "res5":
         return Res5Head(parts.res5), parts.c5_channels

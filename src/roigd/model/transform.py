@@ -7,8 +7,8 @@ batch to a multiple of ``size_divisible``) plus:
 - channels: input images are (C, H, W) float, channels 0-2 RGB in [0, 1] and,
   for ``rgd`` / ``rgbd``, channel 3 depth in metres (0 or non-finite where
   missing). The network sees RGB (``rgb``), R, G, depth (``rgd``) or R, G, B,
-  depth (``rgbd``); RGB channels are normalised with ``image_mean`` /
-  ``image_std``; depth is standardised per image over its valid pixels
+  depth (``rgbd``); RGB channels are normalised with the config's
+  ``resolved_mean_std``; depth is standardised per image over its valid pixels
   (zero mean, unit variance; missing pixels become 0).
 - targets: ``grasps`` (G, 5) are resized with ``geometry.scale_grasps``
   semantics (torch twin in :mod:`roigd.model.grasp_coder`).
@@ -37,7 +37,7 @@ class GraspRCNNTransform(GeneralizedRCNNTransform):
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__(min_size=config.min_size, max_size=config.max_size,
-                         image_mean=list(config.image_mean), image_std=list(config.image_std),
+                         image_mean=list(config.resolved_mean_std[0]), image_std=list(config.resolved_mean_std[1]),
                          size_divisible=config.size_divisible)
         self.input_mode = config.input_mode
 
