@@ -129,3 +129,21 @@ def test_single_object_eval_scores_like_roigd_score(tmp_path, capsys):
     assert main(["score", "--data", str(data), "--format", "vmrd", "--split", "test",
                  "--predictions", str(preds), "--json"]) == 0
     assert _json_of(capsys) == from_eval
+
+
+def test_eval_of_a_multi_class_model_on_jacquard_scores_grasps_only(shared_data, tiny_checkpoint, tmp_path,
+                                                                     capsys):
+    """The paper's single-object measure: the best grasp of the top ROI; the model's classes are not scored."""
+    checkpoint = tiny_checkpoint(tmp_path / "tiny.pt", names=("ball", "mug"), input_mode="rgd")
+    preds = tmp_path / "jacquard.json"
+    capsys.readouterr()
+    assert main(["eval", "--checkpoint", str(checkpoint), "--data", str(shared_data / "jacquard-samples"),
+                 "--format", "jacquard", "--split", "all", "--predictions", str(preds), "--json"]) == 0
+    result = _json_of(capsys)
+    assert set(result) == {"grasp_accuracy", "per_image", "images"} and result["images"] == 48
+    written = json.loads(preds.read_text())
+    detections = [d for image in written["images"] for d in image["detections"]]
+    assert detections and all("label" not in d and "box" not in d for d in detections)
+    assert main(["score", "--data", str(shared_data / "jacquard-samples"), "--format", "jacquard",
+                 "--split", "all", "--predictions", str(preds), "--json"]) == 0
+    assert _json_of(capsys) == result

@@ -19,6 +19,8 @@ class GraspDataset(ABC):
     """
 
     format_name: str = ""
+    single_object: bool = False
+    """True for data sets of one object per image (Cornell, Jacquard): scored by grasps only."""
 
     def __init__(self, root: str | Path, ids: Sequence[str]) -> None:
         self.root = Path(root)

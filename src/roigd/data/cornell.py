@@ -234,6 +234,7 @@ class CornellDataset(GraspDataset):
     """
 
     format_name = "cornell"
+    single_object = True
 
     def __init__(self, root: str | Path, background_dir: str | Path | None = None,
                  box_file: str | Path | None = None, object_map: str | Path | None = None,

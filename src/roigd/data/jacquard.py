@@ -75,6 +75,7 @@ class JacquardDataset(GraspDataset):
     """
 
     format_name = "jacquard"
+    single_object = True
 
     def __init__(self, root: str | Path, depth: str | None = "perfect") -> None:
         root = Path(root)

@@ -118,13 +118,28 @@ class EvalRequest:
     progress: bool = True
 
 
+def class_agnostic(predictions: list[ImagePredictions]) -> list[ImagePredictions]:
+    """The same predictions without labels and boxes (scores, order and grasps kept)."""
+    return [ImagePredictions(image_id=p.image_id, detections=[
+        Detection(label=None, score=d.score, box=None, grasps=d.grasps, grasp_scores=d.grasp_scores)
+        for d in p.detections]) for p in predictions]
+
+
 def evaluate_loaded(loaded: LoadedModel, dataset: GraspDataset, split_ids: Sequence[str] | None,
                     request: EvalRequest) -> EvalResult:
-    """Run ``loaded`` on ``split_ids`` of ``dataset``, write and score the predictions."""
+    """Run ``loaded`` on ``split_ids`` of ``dataset``, write and score the predictions.
+
+    On a single-object data set (``dataset.single_object``: Cornell,
+    Jacquard) a multi-class model's labels and boxes are dropped, so the
+    result is the paper's single-object measure: the best grasp of the
+    highest-scoring ROI, judged by the rectangle metric.
+    """
     part = dataset if split_ids is None else dataset.subset(split_ids)
     torch_set = GraspTorchDataset(part, loaded.label_map, loaded.config.input_mode, with_targets=False)
     predictions = predict(loaded.model, torch_set, batch_size=request.batch_size, device=request.device,
                           progress=request.progress)
+    if dataset.single_object:
+        predictions = class_agnostic(predictions)
     if request.predictions_path is not None:
         write_predictions(request.predictions_path, predictions)
     by_id = {p.image_id: p for p in predictions}
