@@ -49,3 +49,18 @@ def test_cli_preset_with_overrides(capsys) -> None:
     data = json.loads(capsys.readouterr().out)
     assert data["network_input"] == "min 64 / max 96" and data["grasp_head_channels"] == 32
     assert data["object_head"] == "light" and data["backbone"] == "efficientnet_lite0" and data["norm_layer"] == "gn"
+
+
+def test_cli_times_the_detector_on_a_real_image(shared_data, tiny_checkpoint, tmp_path, capsys) -> None:
+    checkpoint = tiny_checkpoint(tmp_path / "tiny.pt")
+    image = sorted((shared_data / "vmrd-images").glob("*.jpg"))[0]
+    assert main(["bench", "--size", "64x64", "--runs", "2", "--proposals", "4", "--objects", "1", "--threads", "1",
+                 "--detector", "--checkpoint", str(checkpoint), "--image", str(image), "--json"]) == 0
+    detector = json.loads(capsys.readouterr().out)["detector"]
+    assert detector["ms"] > 0 and detector["min_ms"] <= detector["ms"] and detector["runs"] == 2
+    assert detector["image"] == str(image) and detector["objects"] >= 1  # the tiny model keeps every detection
+    width, height = (int(v) for v in detector["size"].split("x"))
+    assert width > 64 and height > 64  # the real picture, not the random input
+    assert main(["bench", "--size", "64x64", "--runs", "1", "--proposals", "4", "--objects", "1", "--threads", "1",
+                 "--detector", "--checkpoint", str(checkpoint)]) == 0
+    assert "Detector (real weights)" in capsys.readouterr().out

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tqdm import tqdm
@@ -41,6 +42,11 @@ def register(subparsers) -> None:
     parser.add_argument("--runs", type=int, default=5, help="timed runs per model (median reported)")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--detector", action="store_true",
+                        help="also time roigd.Detector end to end (real weights: the default model or "
+                             "--checkpoint; pre- and post-processing included) on --image or the random input")
+    parser.add_argument("--checkpoint", type=Path, help="checkpoint for --detector (default: the shipped model)")
+    parser.add_argument("--image", type=Path, help="image for --detector (default: the random input of --size)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(func=run)
 
@@ -73,11 +79,39 @@ def run(args: argparse.Namespace) -> int:
                              runs=args.runs, threads=args.threads, seed=args.seed)
     with tqdm(total=settings.warmup + settings.runs, desc="bench rounds", file=sys.stderr) as bar:
         result = run_benchmark(settings, progress=bar.update)
+    detector = _time_detector(args, settings) if args.detector else None
     if args.json:
-        emit_json(result.to_dict())
+        emit_json({**result.to_dict(), **({"detector": detector} if detector else {})})
     else:
         print(_report(result))
+        if detector:
+            print("\n" + _detector_report(detector))
     return 0
+
+
+def _time_detector(args: argparse.Namespace, settings) -> dict:
+    """``roigd.Detector`` timings on ``--image`` (or the random input), as a JSON-able dict."""
+    from roigd.api import Detector
+    from roigd.model.bench import time_detector
+    from roigd.train.evaluate import resolve_checkpoint
+
+    checkpoint = resolve_checkpoint(args.checkpoint)
+    detector = Detector.load(checkpoint)
+    if args.image is not None:
+        from roigd.data.io import read_rgb
+
+        image = read_rgb(args.image)
+    else:
+        image = settings.random_image()
+    timing = time_detector(detector, image, runs=settings.runs, warmup=settings.warmup, threads=settings.threads)
+    return {"checkpoint": str(checkpoint), "image": str(args.image) if args.image else "random", **timing}
+
+
+def _detector_report(detector: dict) -> str:
+    rows = [["Detector (real weights)", detector["ms"], detector["min_ms"], 1000.0 / detector["ms"],
+             detector["objects"]]]
+    return (format_table(["call", "ms/image (median)", "ms/image (min)", "images/s", "objects found"], rows)
+            + f"\n{detector['size']} image ({detector['image']}), {detector['checkpoint']}")
 
 
 def _report(result: BenchResult) -> str:

@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
@@ -63,6 +64,10 @@ class BenchSettings:
     warmup: int = 1
     threads: int = 2
     seed: int = 0
+
+    def random_image(self) -> np.ndarray:
+        """The benchmark's input: (height, width, 3) uint8 noise from ``seed``."""
+        return np.random.default_rng(self.seed).integers(0, 256, (self.height, self.width, 3), dtype=np.uint8)
 
     def model_config(self) -> ModelConfig:
         """The one config all four networks are built from."""
@@ -122,8 +127,7 @@ def run_benchmark(settings: BenchSettings, progress: Callable[[], None] | None =
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(settings.threads)
     try:
-        generator = torch.Generator().manual_seed(settings.seed)
-        image = torch.rand((3, settings.height, settings.width), generator=generator)
+        image = torch.from_numpy(settings.random_image()).permute(2, 0, 1).float() / 255.0
         models = _build_models(settings)
         gflops = {kind: _count_gflops(model, image) for kind, model in models.items()}
         counter = _RoiCounter(models["roigd"].grasp_head)
@@ -192,3 +196,25 @@ class _RoiCounter:
     def close(self) -> int:
         self._handle.remove()
         return self.last
+
+
+def time_detector(detector, image: np.ndarray, runs: int, warmup: int, threads: int) -> dict:
+    """Wall-clock milliseconds of ``detector(image)`` (a ``roigd.Detector``, real weights).
+
+    image: (H, W, 3) uint8. Returns ``ms`` (median), ``min_ms``, ``objects``
+    (found in the last call), ``size`` ("WxH"), ``runs``.
+    """
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        times, found = [], 0
+        for round_index in range(warmup + runs):
+            start = time.perf_counter()
+            result = detector(image)
+            if round_index >= warmup:
+                times.append(1000.0 * (time.perf_counter() - start))
+            found = len(result.objects)
+    finally:
+        torch.set_num_threads(previous_threads)
+    return {"ms": statistics.median(times), "min_ms": min(times), "objects": found,
+            "size": f"{image.shape[1]}x{image.shape[0]}", "runs": runs}
