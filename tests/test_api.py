@@ -114,6 +114,11 @@ def test_grasp_for_follows_the_paper():
     assert choice.score == pytest.approx(0.6)
     np.testing.assert_allclose(result.grasp_for("mug", min_score=0.7).grasp, [45, 50, 20, 10, 30])
     assert result.grasp_for("ball") is None  # no grasp above 0.5
+    assert choice.above_threshold
+    fallback = result.grasp_for("ball", fallback=True)  # the best-scored grasp, flagged
+    assert fallback.obj is ball and not fallback.above_threshold and fallback.score == pytest.approx(0.3)
+    bare = _obj("ball", 0.9, [0, 0, 10, 10], np.zeros((0, 5)), [])
+    assert DetectionResult([bare], result.image, None, NAMES).grasp_for("ball", fallback=True) is None
     assert DetectionResult([ball], result.image, None, NAMES).grasp_for("mug") is None
     with pytest.raises(UsageError, match="unknown class 'cup'"):
         result.grasp_for("cup")

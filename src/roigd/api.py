@@ -70,11 +70,14 @@ class GraspChoice:
     """The grasp :meth:`DetectionResult.grasp_for` chose.
 
     obj: the object it belongs to. grasp: (5,) pixels and degrees. score: its confidence.
+    above_threshold: False when no grasp of the object passed ``min_score``
+        and the best-scored one was taken instead (``fallback=True``).
     """
 
     obj: DetectedObject
     grasp: np.ndarray
     score: float
+    above_threshold: bool = True
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,7 +95,8 @@ class DetectionResult:
     depth: np.ndarray | None
     class_names: tuple[str, ...]
 
-    def grasp_for(self, name: str, min_score: float = GRASP_SCORE_THRESHOLD) -> GraspChoice | None:
+    def grasp_for(self, name: str, min_score: float = GRASP_SCORE_THRESHOLD,
+                  fallback: bool = False) -> GraspChoice | None:
         """The grasp to execute on the object of class ``name``, chosen as the paper does.
 
         Of the best-scored object of that class, among its grasps with score
@@ -100,6 +104,12 @@ class DetectionResult:
         centre. Returns None when no object of that class was detected or it
         has no grasp above ``min_score`` (normal outcomes for a robot, which
         then looks again); raises UsageError for a class the model does not know.
+
+        ``fallback=True`` takes the object's best-scored grasp when none passes
+        ``min_score`` (``above_threshold`` is then False). A model trained with
+        3:1 hard-negative mining and little data scores its grasps near the
+        mined base rate (0.25) even when it ranks them well, so the paper's
+        0.5 assumes a confident, well-trained classifier.
         """
         if name not in self.class_names:
             raise UsageError(f"unknown class {name!r}; this model knows: {', '.join(self.class_names)}")
@@ -109,7 +119,10 @@ class DetectionResult:
         obj = candidates[0]
         keep = obj.grasp_scores > min_score
         if not keep.any():
-            return None
+            if not fallback or obj.grasps.shape[0] == 0:
+                return None
+            return GraspChoice(obj=obj, grasp=obj.grasps[0].copy(), score=float(obj.grasp_scores[0]),
+                               above_threshold=False)
         grasps, scores = obj.grasps[keep], obj.grasp_scores[keep]
         distance = np.hypot(grasps[:, 0] - obj.centre[0], grasps[:, 1] - obj.centre[1])
         k = int(np.argmin(distance))

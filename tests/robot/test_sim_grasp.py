@@ -55,6 +55,17 @@ def test_untrained_network_run_and_cli(tiny_checkpoint, tmp_path, capsys):
     assert summary["mode"] == "model" and (tmp_path / "trials.png").is_file()
     for trial in summary["trial_list"]:
         assert trial["predicted"] in (True, False) and (trial["grasp"] is None or len(trial["grasp"]) == 5)
+    # an untrained model's grasp scores sit near 0.5 or below: with a threshold of 1 nothing passes, so
+    # every executed grasp is a flagged fallback, and without the fallback no grasp is chosen at all
+    assert main(["sim-grasp", "--trials", "2", "--size", "160x120", "--checkpoint", str(ckpt), "--json",
+                 "--min-score", "1.0"]) == 0
+    fallback = json.loads(capsys.readouterr().out)
+    executed = [t for t in fallback["trial_list"] if t["grasp"] is not None]
+    assert fallback["below_threshold"] == len(executed) and not any(t["above_threshold"] for t in executed)
+    assert main(["sim-grasp", "--trials", "2", "--size", "160x120", "--checkpoint", str(ckpt), "--json",
+                 "--min-score", "1.0", "--no-fallback"]) == 0
+    strict = json.loads(capsys.readouterr().out)
+    assert strict["outcomes"] == {"no grasp chosen": 2} and strict["below_threshold"] == 0
 
 
 def test_bad_arguments(tmp_path, capsys):

@@ -22,6 +22,11 @@ def register(subparsers) -> None:
     parser.add_argument("--checkpoint", type=Path, help="checkpoint file (default: the shipped default model)")
     parser.add_argument("--oracle", action="store_true",
                         help="use the labelled grasps instead of a network (validates the experiment itself)")
+    parser.add_argument("--min-score", type=float, default=0.5,
+                        help="grasp-score threshold of the paper's choice rule (0.5)")
+    parser.add_argument("--no-fallback", action="store_true",
+                        help="when no grasp of the target passes --min-score, count 'no grasp chosen' instead of "
+                             "executing its best-scored grasp")
     parser.add_argument("--size", default="640x480", metavar="WxH", help="rendered image size (640x480)")
     parser.add_argument("--picture", type=Path, metavar="FILE.png", help="write a picture of the first trials")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device of the network (cpu)")
@@ -37,7 +42,8 @@ def run(args: argparse.Namespace) -> int:
 
     width, height = parse_size(args.size)
     config = SimGraspConfig(scenes=args.scenes, trials=args.trials, seed=args.seed, width=width, height=height,
-                            oracle=args.oracle, pictures=6 if args.picture else 0)
+                            oracle=args.oracle, pictures=6 if args.picture else 0, min_score=args.min_score,
+                            fallback=not args.no_fallback)
     config.validate()
     detector = None if args.oracle else Detector.load(args.checkpoint, device=args.device)
     result = sim_grasp(config, detector)
@@ -54,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"sim-grasp: {summary['scenes']} scenes, {summary['mode']}, seed {summary['seed']}")
     print(format_table(["target", "trials", "prediction success", "grasp success"], rows))
     print("outcomes: " + ", ".join(f"{k} {v}" for k, v in summary["outcomes"].items()))
+    print(f"grasps executed below the score threshold {summary['min_score']} (best-scored fallback): "
+          f"{summary['below_threshold']}")
     return 0
 
 

@@ -59,6 +59,9 @@ class SimGraspConfig:
     width, height: rendered image size (pixels).
     oracle: use the labelled grasps instead of a network.
     min_score: grasp-score threshold of :meth:`DetectionResult.grasp_for`.
+    fallback: when no grasp of the target passes ``min_score``, execute its
+        best-scored grasp (``grasp_for(..., fallback=True)``) instead of
+        counting "no grasp chosen"; trials that did are marked.
     pictures: trials drawn in the picture (the first ones).
     labels: grasp labelling and the gripper (its ``gripper`` is the one executed).
     """
@@ -70,6 +73,7 @@ class SimGraspConfig:
     height: int = 480
     oracle: bool = False
     min_score: float = 0.5
+    fallback: bool = True
     pictures: int = 6
     labels: LabelConfig = field(default_factory=LabelConfig)
 
@@ -103,6 +107,7 @@ class SimTrial:
     reason: str
     rise: float
     grasp: tuple[float, ...] | None
+    above_threshold: bool = True
 
 
 @dataclass
@@ -122,6 +127,8 @@ class SimGraspReport:
             "seed": self.config.seed, "size": [self.config.width, self.config.height],
             **_summary(self.trials),
             "outcomes": dict(sorted(Counter(t.reason for t in self.trials).items())),
+            "min_score": self.config.min_score,
+            "below_threshold": sum(t.grasp is not None and not t.above_threshold for t in self.trials),
             "by_class": {name: _summary(rows) for name, rows in sorted(by_class.items())},
             "trial_list": [asdict(t) for t in self.trials],
         }
@@ -198,14 +205,15 @@ def run_trial(client: int, index: int, config: SimGraspConfig, detector: Detecto
         result = oracle_result(trial)
     else:
         result = detector(trial.rendering.rgb, depth=trial.rendering.depth)
-    choice = result.grasp_for(trial.target_name, config.min_score)
+    choice = result.grasp_for(trial.target_name, config.min_score, fallback=config.fallback)
     if choice is None:
         reason, rise, success = "no grasp chosen", 0.0, False
     else:
         reason, rise, success = _execute(client, trial, choice.grasp, config)
     row = SimTrial(index=index, target=trial.target_name, objects=len(trial.sample.objects),
                    touching=trial.touching, predicted=_on_target(choice, trial), success=success, reason=reason,
-                   rise=rise, grasp=None if choice is None else tuple(float(v) for v in choice.grasp))
+                   rise=rise, grasp=None if choice is None else tuple(float(v) for v in choice.grasp),
+                   above_threshold=choice is not None and choice.above_threshold)
     return row, trial, choice
 
 
