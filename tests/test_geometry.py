@@ -52,6 +52,15 @@ def test_angle_difference_modulo_180() -> None:
     assert geo.angle_difference(0.0, 90.0) == pytest.approx(90.0)
 
 
+def test_nearly_coincident_edges_are_one_boundary() -> None:
+    """Edges 5e-6 apart on rectangles of very different length (found by hypothesis)."""
+    a = np.array([0.0, 0.0, 2.0, 2.00001, 0.0])
+    b = np.array([0.0, 0.0, 50.0, 2.0, 0.0])
+    expected = 4.0 / (2.0 * 2.00001 + 100.0 - 4.0)
+    assert geo.rotated_iou(a, b)[0, 0] == pytest.approx(expected, abs=1e-6)
+    assert geo.rotated_iou(b, a)[0, 0] == pytest.approx(expected, abs=1e-6)
+
+
 @settings(max_examples=60)
 @given(grasp, grasp)
 def test_iou_symmetric_and_matches_shapely(a: np.ndarray, b: np.ndarray) -> None:

@@ -164,7 +164,9 @@ def _clipped_boundary_integral(edges_from: np.ndarray, clip: np.ndarray, own_col
     edge_len = np.hypot(edge[..., 0], edge[..., 1])
     seg_len = np.hypot(seg[..., 0], seg[..., 1])
     parallel = np.abs(n1) <= 1e-9 * edge_len * seg_len
-    on_line = parallel & (np.abs(n0) <= 1e-7 * edge_len * (1.0 + seg_len))
+    # the tolerance is symmetric in the two edges, so that both calls (a's edges against b, b's
+    # against a) agree on which pairs of near-coincident edges are one boundary
+    on_line = parallel & (np.abs(n0) <= 1e-9 * edge_len * (1.0 + edge_len + seg_len))
     same_way = (edge[..., 0] * seg[..., 0] + edge[..., 1] * seg[..., 1]) > 0
     keep_on_line = on_line & same_way if own_collinear else np.zeros_like(on_line)
     outside = (parallel & ~on_line & (n0 < 0)) | (on_line & ~keep_on_line)
