@@ -27,8 +27,8 @@ from roigd.model.config import ModelConfig
 from roigd.train.config import TrainConfig
 
 SYNTH_STEPS = 6000
-"""Steps of the synth preset (24,000 images): about 2 hours at an estimated 4 images/s
-on an otherwise idle 2-core machine (see the report in ``roigd.train``'s docs)."""
+"""Steps of the synth preset (24,000 images): about 2.5 hours at the 2.6 images/s measured
+on an otherwise idle 2-core machine. The shipped default model was trained for 1,500."""
 
 
 @dataclass(frozen=True)
