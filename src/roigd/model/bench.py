@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import statistics
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -116,6 +117,17 @@ class BenchResult:
                 "objects": s.objects, "threads": s.threads, "runs": s.runs, "runs_ms": self.runs_ms}
 
 
+@contextmanager
+def torch_threads(threads: int) -> Iterator[None]:
+    """Run the block with ``threads`` torch intra-op threads, then restore the previous count."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
 def run_benchmark(settings: BenchSettings, progress: Callable[[], None] | None = None) -> BenchResult:
     """Time every model of ``MODEL_KINDS`` on the same random input.
 
@@ -124,9 +136,7 @@ def run_benchmark(settings: BenchSettings, progress: Callable[[], None] | None =
     Runs are interleaved (one call of each model per round) so that load from
     other processes on a shared machine spreads over all models alike.
     """
-    previous_threads = torch.get_num_threads()
-    torch.set_num_threads(settings.threads)
-    try:
+    with torch_threads(settings.threads):
         image = torch.from_numpy(settings.random_image()).permute(2, 0, 1).float() / 255.0
         models = _build_models(settings)
         gflops = {kind: _count_gflops(model, image) for kind, model in models.items()}
@@ -143,8 +153,6 @@ def run_benchmark(settings: BenchSettings, progress: Callable[[], None] | None =
                 if progress is not None:
                     progress()
         grasp_rois = counter.close()
-    finally:
-        torch.set_num_threads(previous_threads)
     ms = {kind: statistics.median(values) for kind, values in wall.items()}
     min_ms = {kind: min(values) for kind, values in wall.items()}
     cpu_ms = {kind: statistics.median(values) for kind, values in cpu.items()}
@@ -204,17 +212,13 @@ def time_detector(detector, image: np.ndarray, runs: int, warmup: int, threads: 
     image: (H, W, 3) uint8. Returns ``ms`` (median), ``min_ms``, ``objects``
     (found in the last call), ``size`` ("WxH"), ``runs``.
     """
-    previous_threads = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        times, found = [], 0
+    times, found = [], 0
+    with torch_threads(threads):
         for round_index in range(warmup + runs):
             start = time.perf_counter()
             result = detector(image)
             if round_index >= warmup:
                 times.append(1000.0 * (time.perf_counter() - start))
             found = len(result.objects)
-    finally:
-        torch.set_num_threads(previous_threads)
     return {"ms": statistics.median(times), "min_ms": min(times), "objects": found,
             "size": f"{image.shape[1]}x{image.shape[0]}", "runs": runs}

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
 
 import torch.nn.functional as F
@@ -159,22 +158,6 @@ def build_lite0(in_channels: int, norm_layer: Callable[[int], nn.Module]) -> Lit
             channels = spec.channels
         stages.append(nn.Sequential(*blocks))
     return LiteStages(stem=Stem(in_channels, norm_layer), stages=stages, head=HeadConv(channels, norm_layer))
-
-
-def frozen_bn(channels: int) -> nn.Module:
-    """torchvision's FrozenBatchNorm2d with EfficientNet's epsilon."""
-    from torchvision.ops.misc import FrozenBatchNorm2d
-
-    return FrozenBatchNorm2d(channels, eps=BN_EPS)
-
-
-def lite0_norm_layer(kind: str, generic: Callable[[str], Callable[[int], nn.Module]]) -> Callable[[int], nn.Module]:
-    """Norm layer for ``kind``; batch norms take EfficientNet's epsilon, others ``generic(kind)``."""
-    if kind == "frozen_bn":
-        return frozen_bn
-    if kind == "bn":
-        return partial(nn.BatchNorm2d, eps=BN_EPS)
-    return generic(kind)
 
 
 def load_state(stages: LiteStages, state: dict[str, Tensor], source: str) -> None:
