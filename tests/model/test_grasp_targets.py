@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from roigd.model.grasp_coder import GraspCoder
@@ -124,3 +125,60 @@ def test_loss_averages_only_rois_with_positives() -> None:
     target = t.deltas[0, _index(3, 2, 2)]
     reg = torch.nn.functional.smooth_l1_loss(torch.zeros(5), target, reduction="sum")
     torch.testing.assert_close(losses["loss_grasp_reg"], 10.0 * reg / 4)
+
+
+def _assign_near(grasps: list[list[float]], rois: torch.Tensor = ROI, pair_roi: list[int] | None = None):
+    g = torch.tensor(grasps, dtype=torch.float32).reshape(-1, 5)
+    pairs = torch.tensor(pair_roi if pair_roi is not None else [0] * g.shape[0], dtype=torch.long)
+    return assign_grasp_targets(CODER, rois, GRID, g, pairs, positive_angle=22.5, near_correct=True)
+
+
+def test_without_the_ignore_zone_nothing_is_ignored() -> None:
+    assert not _assign([[35.0, 35.0, 30.0, 15.0, 0.0]]).ignore.any()
+
+
+def test_ignore_zone_reaches_along_the_opening_not_across_it() -> None:
+    t = _assign_near([[35.0, 35.0, 30.0, 15.0, 0.0]])
+    # 10 px along w (30 px): overlap 2/3 > 0.4; 10 px along h (15 px): 1/3 < 0.4
+    ignored = sorted(torch.nonzero(t.ignore[0]).flatten().tolist())
+    assert ignored == sorted([_index(3, 2, 1), _index(3, 2, 2), _index(3, 4, 1), _index(3, 4, 2)])
+    assert not (t.ignore & t.positive).any()
+    turned = _assign_near([[35.0, 35.0, 30.0, 15.0, 90.0]])
+    ignored = sorted(torch.nonzero(turned.ignore[0]).flatten().tolist())
+    assert ignored == sorted([_index(2, 3, 0), _index(2, 3, 3), _index(4, 3, 0), _index(4, 3, 3)])
+
+
+def test_ignore_zone_is_the_rectangle_metric_at_the_anchor() -> None:
+    """Cross-check against the exact polygon IoU of roigd.geometry on random grasps."""
+    from roigd.geometry import RECT_METRIC_ANGLE, angle_difference, rotated_iou
+
+    gen = torch.Generator().manual_seed(0)
+    anchors = CODER.anchors(ROI, GRID)[0].double().numpy()
+    for _ in range(20):
+        x, y = (torch.rand(2, generator=gen) * 70).tolist()
+        w, h = (10 + torch.rand(2, generator=gen) * 30).tolist()
+        theta = float(torch.rand(1, generator=gen) * 180 - 90)
+        t = _assign_near([[x, y, w, h, theta]])
+        moved = anchors.copy()
+        moved[:, 2:5] = [w, h, theta]
+        iou = rotated_iou(moved, np.array([[x, y, w, h, theta]])).ravel()
+        expected = (iou > 0.25) & (angle_difference(anchors[:, 4], theta) < RECT_METRIC_ANGLE)
+        positive = t.positive[0].numpy()
+        assert expected.any()
+        np.testing.assert_array_equal(t.ignore[0].numpy(), expected & ~positive)
+
+
+def test_ignore_zone_belongs_to_the_roi_of_the_grasp() -> None:
+    rois = torch.cat([ROI, ROI])
+    t = _assign_near([[35.0, 35.0, 30.0, 15.0, 0.0]], rois=rois, pair_roi=[1])
+    assert not t.ignore[0].any() and t.ignore[1].any()
+
+
+def test_ignored_anchors_are_never_mined() -> None:
+    t = _assign_near([[35.0, 35.0, 30.0, 15.0, 0.0]])
+    losses = torch.zeros(1, 196)
+    losses[t.ignore] = 10.0
+    losses[0, _index(0, 0, 0)] = 1.0
+    mined = mine_hard_negatives(losses, t.positive, 3.0, t.ignore)
+    assert int(mined.sum()) == 6 and not (mined & t.ignore).any()
+    assert bool(mined[0, _index(0, 0, 0)])

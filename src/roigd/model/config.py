@@ -89,6 +89,10 @@ class ModelConfig:
         grasp_positive_angle: an anchor is positive for a grasp when their
             angle difference (mod 180) is <= this (degrees); ``None`` = 90/k.
         grasp_hard_negative_ratio: mined negatives per positive (3).
+        grasp_ignore_near: never mine as negative an anchor that stands where
+            a correct grasp (rectangle metric) of its object would be (not in
+            the paper; see :mod:`roigd.model.grasp_targets`). The synth preset
+            uses it; the paper's presets do not.
         grasp_loss_weight: weight of the ROI-averaged grasp loss (1.0 VMRD,
             0.2 Cornell/Jacquard).
         grasp_reg_weight: beta, the weight of the grasp smooth-L1 (10).
@@ -145,6 +149,7 @@ class ModelConfig:
     grasp_angles: int = 4
     grasp_positive_angle: float | None = None
     grasp_hard_negative_ratio: float = 3.0
+    grasp_ignore_near: bool = False
     grasp_loss_weight: float = 1.0
     grasp_reg_weight: float = 10.0
     grasp_target_std: float = 0.4

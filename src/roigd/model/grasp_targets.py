@@ -19,6 +19,16 @@ Rules (``docs/method.md``, Training targets):
   non-positive anchors with the highest classification loss; other anchors
   are ignored. An ROI with no positive anchor (an object without grasps) adds
   no grasp loss.
+- Optional ignore zone (``near_correct``; not in the paper): a non-positive
+  anchor that already stands where a correct grasp would be, is never a
+  negative. "Correct" is the rectangle metric's: angle within
+  ``RECT_METRIC_ANGLE`` of one of the ROI's own grasps g, and a rectangle of
+  g's size at the anchor's centre overlapping g with IoU above
+  ``RECT_METRIC_IOU`` (for a shift (u, v) along g's w and h sides that is
+  (1 - |u|/w)(1 - |v|/h) > 2 t / (1 + t), t the IoU threshold). Without it
+  the cell beside a positive, whose pooled features are nearly the same
+  (a 60 px ROI spans 4 stride-16 feature pixels, 7 cells), is the hardest
+  negative, and the classifier's scores cannot separate right from wrong.
 """
 
 from __future__ import annotations
@@ -29,6 +39,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from roigd.geometry import RECT_METRIC_ANGLE, RECT_METRIC_IOU
 from roigd.model.grasp_coder import GraspCoder, normalize_angle
 
 
@@ -38,15 +49,21 @@ class GraspTargets:
 
     positive: (R, A) bool, anchors with at least one matched grasp.
     deltas: (R, A, 5) mean encoded targets (zero where not positive).
+    ignore: (R, A) bool, non-positive anchors that may not be negatives
+        (the ``near_correct`` zone; all False without it).
     """
 
     positive: Tensor
     deltas: Tensor
+    ignore: Tensor
 
 
 def assign_grasp_targets(coder: GraspCoder, rois: Tensor, grid: tuple[int, int], grasps: Tensor,
-                         pair_roi: Tensor, positive_angle: float) -> GraspTargets:
-    """Targets for ROIs (R, 4) px from grasps (P, 5) paired to ROIs by ``pair_roi`` (P,)."""
+                         pair_roi: Tensor, positive_angle: float, near_correct: bool = False) -> GraspTargets:
+    """Targets for ROIs (R, 4) px from grasps (P, 5) paired to ROIs by ``pair_roi`` (P,).
+
+    ``near_correct`` adds the ignore zone of the module docstring.
+    """
     gh, gw = grid
     k = coder.num_angles
     num_rois, num_anchors = rois.shape[0], gh * gw * k
@@ -58,10 +75,34 @@ def assign_grasp_targets(coder: GraspCoder, rois: Tensor, grid: tuple[int, int],
         clamped = clamp_centres(grasps, rois[pair_roi])[pair_index]
         deltas = deltas.index_add(0, anchor_index, coder.encode(clamped, flat_anchors))
         counts = counts.index_add(0, anchor_index, torch.ones_like(anchor_index, dtype=counts.dtype))
-    positive = counts > 0
+    positive = (counts > 0).view(num_rois, num_anchors)
     mean = deltas / counts.clamp(min=1.0)[:, None]
-    return GraspTargets(positive=positive.view(num_rois, num_anchors),
-                        deltas=mean.view(num_rois, num_anchors, 5))
+    ignore = torch.zeros_like(positive)
+    if near_correct and grasps.shape[0] > 0:
+        near = near_correct_anchors(coder.anchors(rois, grid), clamp_centres(grasps, rois[pair_roi]), pair_roi)
+        ignore = near & ~positive
+    return GraspTargets(positive=positive, deltas=mean.view(num_rois, num_anchors, 5), ignore=ignore)
+
+
+def near_correct_anchors(anchors: Tensor, grasps: Tensor, pair_roi: Tensor) -> Tensor:
+    """(R, A) bool: anchors (R, A, 5) standing where a correct grasp of their ROI would be.
+
+    grasps (P, 5) px belong to ROIs ``pair_roi`` (P,); see the module
+    docstring for the rule (the rectangle metric for a rectangle of the
+    grasp's size centred on the anchor).
+    """
+    own = anchors[pair_roi]  # (P, A, 5)
+    theta = torch.deg2rad(grasps[:, 4])[:, None]
+    dx = own[..., 0] - grasps[:, 0, None]
+    dy = own[..., 1] - grasps[:, 1, None]
+    # theta is counter-clockwise on the screen (y down): the w side points along (cos, -sin).
+    along_w = (dx * torch.cos(theta) - dy * torch.sin(theta)).abs() / grasps[:, 2, None].clamp(min=1e-6)
+    along_h = (dx * torch.sin(theta) + dy * torch.cos(theta)).abs() / grasps[:, 3, None].clamp(min=1e-6)
+    overlap = (1.0 - along_w).clamp(min=0.0) * (1.0 - along_h).clamp(min=0.0)
+    close_angle = normalize_angle(own[..., 4] - grasps[:, 4, None]).abs() < RECT_METRIC_ANGLE
+    near = (overlap > 2 * RECT_METRIC_IOU / (1 + RECT_METRIC_IOU)) & close_angle
+    hits = anchors.new_zeros(anchors.shape[:2]).index_add(0, pair_roi, near.to(anchors.dtype))
+    return hits > 0
 
 
 def clamp_centres(grasps: Tensor, boxes: Tensor) -> Tensor:
@@ -88,14 +129,15 @@ def _matching_anchors(coder: GraspCoder, rois: Tensor, grid: tuple[int, int], gr
     return anchor_index, pair_index
 
 
-def mine_hard_negatives(losses: Tensor, positive: Tensor, ratio: float) -> Tensor:
-    """(R, A) bool: per ROI the ``ratio * positives`` highest-loss non-positive anchors."""
-    ranked = torch.where(positive, torch.full_like(losses, -float("inf")), losses.detach())
+def mine_hard_negatives(losses: Tensor, positive: Tensor, ratio: float, ignore: Tensor | None = None) -> Tensor:
+    """(R, A) bool: per ROI the ``ratio * positives`` highest-loss anchors that are neither positive nor ignored."""
+    excluded = positive if ignore is None else positive | ignore
+    ranked = torch.where(excluded, torch.full_like(losses, -float("inf")), losses.detach())
     order = ranked.argsort(dim=1, descending=True)
     rank = torch.empty_like(order).scatter_(1, order, torch.arange(order.shape[1], device=order.device)
                                             .expand_as(order).contiguous())
     quota = (positive.sum(dim=1, keepdim=True).to(losses.dtype) * ratio).floor()
-    return (rank < quota) & ~positive
+    return (rank < quota) & ~excluded
 
 
 def grasp_losses(class_logits: Tensor, deltas: Tensor, targets: GraspTargets,
@@ -111,7 +153,7 @@ def grasp_losses(class_logits: Tensor, deltas: Tensor, targets: GraspTargets,
     positive = targets.positive
     labels = positive.long()
     ce = F.cross_entropy(class_logits.reshape(-1, 2), labels.reshape(-1), reduction="none").view_as(positive)
-    mined = mine_hard_negatives(ce, positive, negative_ratio)
+    mined = mine_hard_negatives(ce, positive, negative_ratio, targets.ignore)
     used = positive | mined
     n_g = used.sum(dim=1).clamp(min=1).to(ce.dtype)
     has_pos = positive.any(dim=1)
