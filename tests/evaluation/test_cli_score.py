@@ -79,7 +79,8 @@ def test_vmrd_ground_truth_scores_one(tmp_path: Path, capsys: pytest.CaptureFixt
     data = vmrd_folder(tmp_path / "vmrd")
     preds = gt_predictions(data, "vmrd", tmp_path / "p.json", with_objects=True)
     result = score_json(capsys, "--data", str(data), "--format", "vmrd", "--predictions", str(preds))
-    assert list(result) == ["grasp_accuracy", "map_grasp", "map_object", "per_class", "per_image", "images"]
+    assert list(result) == ["grasp_accuracy", "map_grasp", "map_object", "found_grasp_accuracy", "per_class",
+                            "per_image", "images"]
     assert result["map_grasp"] == 1.0 and result["map_object"] == 1.0 and result["images"] == 3
     assert result["per_class"] == {"box": {"ap": 1.0, "ap_grasp": None}, "cup": {"ap": 1.0, "ap_grasp": 1.0},
                                    "mug": {"ap": 1.0, "ap_grasp": 1.0}}

@@ -285,3 +285,18 @@ def test_paired_box_iou_is_the_diagonal_of_box_iou() -> None:
     b = np.concatenate([corner[:, 1], corner[:, 1] + rng.uniform(0, 60, (50, 2))], axis=1)
     a[0, 2:] = a[0, :2]  # an empty box
     np.testing.assert_allclose(paired_box_iou(a, b), np.diag(box_iou(a, b)), atol=1e-12)
+
+
+def test_found_grasp_accuracy_counts_found_graspable_objects_only() -> None:
+    t = truth([(MUG, box(0, 0), True), (MUG, box(100, 0), True), (CUP, box(0, 100), True),
+               (BOWL, box(100, 100), False), (CUP, box(200, 200), True)])
+    d = dets([(MUG, 0.9, box(0, 0), True),      # found, right grasp
+              (MUG, 0.8, box(1, 0), True),      # duplicate: not a found object
+              (MUG, 0.7, box(100, 0), False),   # found, wrong grasp
+              (CUP, 0.6, box(0, 100), False),   # found, wrong grasp
+              (BOWL, 0.5, box(100, 100), True),  # found, but the bowl has no grasp
+              (CUP, 0.4, box(300, 300), True)])  # false positive; the last cup is missed
+    result = evaluate_detections(d, t, n_classes=3)
+    assert result.n_found == 3
+    assert result.found_grasp_accuracy == pytest.approx(1 / 3)
+    assert np.isnan(evaluate_detections(dets([]), t, n_classes=3).found_grasp_accuracy)

@@ -33,6 +33,8 @@ def _headline_rows(result: ScoreResult) -> list[list[object]]:
         with_grasps = sum(c.n_gt_grasp > 0 for c in result.per_class.values())
         rows.append(["mAP with grasp", result.map_grasp, f"{with_grasps} classes"])
         rows.append(["object mAP", result.map_object, f"{len(result.per_class)} classes"])
+        rows.append(["grasp accuracy of found objects", result.found_grasp_accuracy,
+                     f"{result.found} objects with grasps found"])
     rows.append(["images", result.images, ""])
     return rows
 

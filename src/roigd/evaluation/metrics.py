@@ -314,6 +314,10 @@ class DetectionEvaluation:
     (graspable) ground truth. n_gt: (C,) objects per class; n_gt_grasp: (C,)
     objects with at least one grasp. map_object, map_grasp: means over the
     classes with n_gt > 0 (n_gt_grasp > 0); NaN if there is none.
+    found_grasp_accuracy: of the objects with grasps that a detection found
+    (its true positive), the share whose top-1 grasp is right: the grasps'
+    part of mAP with grasp, apart from the detector's; NaN if none was found.
+    n_found: the number of such objects.
     """
 
     ap: np.ndarray
@@ -322,6 +326,8 @@ class DetectionEvaluation:
     n_gt_grasp: np.ndarray
     map_object: float
     map_grasp: float
+    found_grasp_accuracy: float = float("nan")
+    n_found: int = 0
 
 
 def _nanmean(values: np.ndarray) -> float:
@@ -355,5 +361,9 @@ def evaluate_detections(dets: Detections, truth: GroundTruth, n_classes: int,
         ap[c] = average_precision(dets.scores[idx], judged.object_tp[idx], int(n_gt[c]))
         kept = idx[judged.grasp_counted[idx]]
         ap_grasp[c] = average_precision(dets.scores[kept], judged.grasp_tp[kept], int(n_gt_grasp[c]))
+    found = judged.object_tp & judged.grasp_counted
+    n_found = int(found.sum())
     return DetectionEvaluation(ap=ap, ap_grasp=ap_grasp, n_gt=n_gt, n_gt_grasp=n_gt_grasp,
-                               map_object=_nanmean(ap), map_grasp=_nanmean(ap_grasp))
+                               map_object=_nanmean(ap), map_grasp=_nanmean(ap_grasp),
+                               found_grasp_accuracy=float(judged.grasp_tp[found].mean()) if n_found else float("nan"),
+                               n_found=n_found)

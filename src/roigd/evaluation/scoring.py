@@ -6,7 +6,9 @@ Two kinds of result (:meth:`ScoreResult.to_dict` holds exactly the keys that app
   sets such as Cornell and Jacquard, or a class-agnostic grasp detector such
   as FCGN on any data set): ``grasp_accuracy``, ``per_image``, ``images``.
 - Otherwise (predictions with labels and boxes): ``grasp_accuracy``,
-  ``map_grasp``, ``map_object``, ``per_class``, ``per_image``, ``images``.
+  ``map_grasp``, ``map_object``, ``found_grasp_accuracy`` (of the objects with
+  grasps that were found, the share whose top-1 grasp is right: the grasps'
+  part of mAP with grasp), ``per_class``, ``per_image``, ``images``.
   Every detection then needs a label and a box.
 
 ``grasp_accuracy`` is always the rectangle-metric accuracy of the top-1 grasp:
@@ -64,6 +66,8 @@ class ScoreResult:
     map_grasp, map_object: mAP with grasp and object mAP, None for
         single-object scoring (NaN when no class has ground truth).
     per_class: class name -> ClassScore, None for single-object scoring.
+    found_grasp_accuracy, found: see the module doc; None for single-object
+        scoring (NaN when no object with grasps was found).
     """
 
     grasp_accuracy: float
@@ -72,6 +76,8 @@ class ScoreResult:
     map_grasp: float | None = None
     map_object: float | None = None
     per_class: dict[str, ClassScore] | None = None
+    found_grasp_accuracy: float | None = None
+    found: int | None = None
 
     @property
     def multi_object(self) -> bool:
@@ -83,6 +89,7 @@ class ScoreResult:
         if self.per_class is not None:
             out["map_grasp"] = self.map_grasp
             out["map_object"] = self.map_object
+            out["found_grasp_accuracy"] = self.found_grasp_accuracy
             out["per_class"] = {name: {"ap": c.ap, "ap_grasp": c.ap_grasp} for name, c in self.per_class.items()}
         out["per_image"] = dict(self.per_image)
         out["images"] = self.images
@@ -168,14 +175,16 @@ def _top1(annotations: Sequence[Annotation], ids: Sequence[str],
 
 def _object_scores(annotations: Sequence[Annotation], ids: Sequence[str],
                    predictions: Mapping[str, ImagePredictions],
-                   source: str | Path | None) -> tuple[float, float, dict[str, ClassScore]]:
+                   source: str | Path | None) -> dict[str, Any]:
+    """The multi-object fields of ScoreResult."""
     class_ids = _class_ids(annotations, predictions)
     dets = _detections(ids, predictions, class_ids, source)
     result = evaluate_detections(dets, _ground_truth(annotations, class_ids), n_classes=len(class_ids))
     per_class = {name: ClassScore(ap=float(result.ap[c]), ap_grasp=float(result.ap_grasp[c]),
                                   n_gt=int(result.n_gt[c]), n_gt_grasp=int(result.n_gt_grasp[c]))
                  for name, c in sorted(class_ids.items()) if result.n_gt[c] > 0}
-    return result.map_grasp, result.map_object, per_class
+    return {"map_grasp": result.map_grasp, "map_object": result.map_object, "per_class": per_class,
+            "found_grasp_accuracy": result.found_grasp_accuracy, "found": result.n_found}
 
 
 def score(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
@@ -202,6 +211,5 @@ def score(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
     grasp_accuracy = accuracy(per_image.values())
     if not _has_label_or_box(predictions):
         return ScoreResult(grasp_accuracy=grasp_accuracy, per_image=per_image, images=len(ids))
-    map_grasp, map_object, per_class = _object_scores(annotations, ids, predictions, source)
     return ScoreResult(grasp_accuracy=grasp_accuracy, per_image=per_image, images=len(ids),
-                       map_grasp=map_grasp, map_object=map_object, per_class=per_class)
+                       **_object_scores(annotations, ids, predictions, source))
