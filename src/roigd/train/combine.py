@@ -1,0 +1,71 @@
+"""Build the paper's baseline from separately trained parts.
+
+The paper trains its baseline's two networks apart: Faster R-CNN for objects,
+FCGN for grasps. :func:`combine_cascade` puts a detector (a ``faster-rcnn``
+checkpoint, or the ``detector`` of a ``cascade``) and a grasper (an ``fcgn``
+checkpoint, or the ``grasper`` of a ``cascade``) into one ``cascade``
+checkpoint that ``roigd eval`` / ``predict`` / ``bench`` read like any other.
+A cascade trained in one run is the same thing: its two parts share no
+weights and their losses are summed, so each part learns as if alone.
+
+The two model configs must agree on everything but the grasp-training fields
+(``GRASP_TRAINING_FIELDS``, which only shape FCGN's loss); the result takes
+the grasper's values there. The label map is the detector's (FCGN is
+class-agnostic).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from roigd.errors import DataError, UsageError
+from roigd.model.config import ModelConfig
+from roigd.train.checkpoint import Checkpoint, load_checkpoint, model_from_checkpoint, save_checkpoint
+
+#: Model-config fields that only change how the grasp head is trained.
+GRASP_TRAINING_FIELDS = ("grasp_positive_angle", "grasp_hard_negative_ratio", "grasp_ignore_near",
+                         "grasp_loss_weight", "grasp_reg_weight")
+
+_PARTS = {"detector": ("faster-rcnn", "detector."), "grasper": ("fcgn", "grasper.")}
+
+
+def _part_state(checkpoint: Checkpoint, part: str, path: Path) -> dict:
+    """The state dict of ``part`` ("detector" / "grasper") from a single-part or cascade checkpoint."""
+    kind, prefix = _PARTS[part]
+    if checkpoint.model_kind == kind:
+        return dict(checkpoint.model)
+    if checkpoint.model_kind == "cascade":
+        return {key[len(prefix):]: value for key, value in checkpoint.model.items() if key.startswith(prefix)}
+    raise DataError(path, f"a {checkpoint.model_kind} checkpoint has no {part}; give a {kind} or cascade checkpoint")
+
+
+def _merged_config(detector: dict, grasper: dict, grasper_path: Path) -> ModelConfig:
+    det, grasp = ModelConfig.from_dict(detector).to_dict(), ModelConfig.from_dict(grasper).to_dict()
+    differ = [name for name in det if name not in GRASP_TRAINING_FIELDS and det[name] != grasp[name]]
+    if differ:
+        name = differ[0]
+        raise UsageError(f"{grasper_path}: model config differs from the detector's in {name} "
+                         f"({grasp[name]!r} against {det[name]!r}); the two parts must share it")
+    return ModelConfig.from_dict({**det, **{name: grasp[name] for name in GRASP_TRAINING_FIELDS}})
+
+
+def combine_cascade(detector_path: str | Path, grasper_path: str | Path, target: str | Path) -> Checkpoint:
+    """Write a ``cascade`` checkpoint of a detector and a grasper to ``target``; returns it.
+
+    The result is checked by rebuilding the network and loading its weights
+    before it is written (atomically). Its ``step`` is the larger of the two
+    parts' steps; ``metrics`` records both (``detector_step``,
+    ``grasper_step``) and the source files.
+    """
+    detector_path, grasper_path = Path(detector_path), Path(grasper_path)
+    det, grasp = load_checkpoint(detector_path), load_checkpoint(grasper_path)
+    config = _merged_config(det.model_config, grasp.model_config, grasper_path)
+    state = {**{f"detector.{k}": v for k, v in _part_state(det, "detector", detector_path).items()},
+             **{f"grasper.{k}": v for k, v in _part_state(grasp, "grasper", grasper_path).items()}}
+    combined = Checkpoint(model_kind="cascade", model_config=config.to_dict(), label_map=det.label_map,
+                          step=max(det.step, grasp.step), model=state,
+                          metrics={"detector_step": det.step, "grasper_step": grasp.step,
+                                   "detector": str(detector_path), "grasper": str(grasper_path)})
+    model_from_checkpoint(combined, source=grasper_path)
+    save_checkpoint(target, combined)
+    return combined
