@@ -229,3 +229,17 @@ def test_narrow_grasp_head_in_models(make_config, scenes) -> None:
         assert model.grasp_head.regressor.in_channels == 64
         losses = model(images, targets)
         assert all(math.isfinite(v.item()) for v in losses.values())
+
+
+@pytest.mark.parametrize("kind", ["roigd", "fcgn"])
+def test_ignore_zone_changes_only_the_mined_negatives(kind: str, make_config, scenes) -> None:
+    images, targets = scenes
+    model = build_model(kind, 2, make_config())
+    model.train()
+    torch.manual_seed(0)
+    paper = model(images, targets)
+    model.config = model.config.replace(grasp_ignore_near=True)
+    torch.manual_seed(0)
+    zoned = model(images, targets)
+    assert torch.equal(paper["loss_grasp_reg"], zoned["loss_grasp_reg"])
+    assert not torch.equal(paper["loss_grasp_cls"], zoned["loss_grasp_cls"])
