@@ -98,6 +98,12 @@ class ModelConfig:
         grasp_reg_weight: beta, the weight of the grasp smooth-L1 (10).
         grasp_target_std: all five grasp targets are divided by this (0.4).
         grasp_top_k: grasps returned per object, best first.
+        grasp_score_calibration: ``(a, b)`` with a > 0: ROI-GD reports the
+            graspable score ``sigmoid(a * logit(p) + b)`` instead of the
+            softmax p, so that it estimates how often such a grasp is right
+            (rectangle metric); fitted on held-out images by ``roigd
+            calibrate``. Order-preserving: rankings and mAP do not change.
+            ``None``: the softmax.
         grasp_residual_blocks: residual blocks of the grasp head (3).
         grasp_head_channels: width of those blocks; ``None`` = the C4 width
             (256 for ResNet-18/34, 1024 for 50/101, as in the paper). A
@@ -154,6 +160,7 @@ class ModelConfig:
     grasp_reg_weight: float = 10.0
     grasp_target_std: float = 0.4
     grasp_top_k: int = 5
+    grasp_score_calibration: tuple[float, float] | None = None
     grasp_residual_blocks: int = 3
     grasp_head_channels: int | None = None
 
@@ -176,6 +183,9 @@ class ModelConfig:
             raise UsageError("model config: grasp_anchor_size and grasp_target_std must be > 0")
         if not self.rpn_anchor_sizes or not self.rpn_aspect_ratios:
             raise UsageError("model config: rpn_anchor_sizes and rpn_aspect_ratios must not be empty")
+        calibration = self.grasp_score_calibration
+        if calibration is not None and (len(calibration) != 2 or not float(calibration[0]) > 0):
+            raise UsageError(f"model config: grasp_score_calibration must be (a, b) with a > 0, got {calibration}")
         if any(v is not None and len(v) != 3 for v in (self.image_mean, self.image_std)):
             raise UsageError("model config: image_mean and image_std need 3 values (R, G, B)")
 

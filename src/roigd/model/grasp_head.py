@@ -77,3 +77,14 @@ def decode_top_grasps(coder: GraspCoder, class_logits: Tensor, deltas: Tensor, a
     chosen_deltas = torch.gather(deltas, 1, index[..., None].expand(-1, -1, 5))
     chosen_anchors = torch.gather(anchors, 1, index[..., None].expand(-1, -1, 5))
     return TopGrasps(grasps=coder.decode(chosen_deltas, chosen_anchors), scores=best)
+
+
+def calibrate_scores(scores: Tensor, calibration: tuple[float, float] | None) -> Tensor:
+    """``sigmoid(a * logit(scores) + b)`` for ``calibration = (a, b)``; the scores themselves for None.
+
+    Order-preserving for a > 0 (see ``ModelConfig.grasp_score_calibration``).
+    """
+    if calibration is None:
+        return scores
+    a, b = (float(v) for v in calibration)
+    return torch.sigmoid(a * torch.logit(scores, eps=1e-7) + b)

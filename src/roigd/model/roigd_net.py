@@ -41,7 +41,7 @@ from roigd.model.backbone import norm_layer_factory
 from roigd.model.config import ModelConfig
 from roigd.model.detector import FEATURE_NAME, Detections, build_detector_parts, check_targets, select_detections
 from roigd.model.grasp_coder import GraspCoder
-from roigd.model.grasp_head import GraspHead, decode_top_grasps
+from roigd.model.grasp_head import GraspHead, calibrate_scores, decode_top_grasps
 from roigd.model.grasp_targets import assign_grasp_targets, grasp_losses
 
 
@@ -117,9 +117,10 @@ class ROIGD(GeneralizedRCNN):
         class_logits, deltas = self.grasp_head(pooled[index])
         top = decode_top_grasps(self.coder, class_logits, deltas, self.coder.anchors(rois, self.grid),
                                 self.config.grasp_top_k)
+        scores = calibrate_scores(top.scores, self.config.grasp_score_calibration)
         counts = [d.boxes.shape[0] for d in detections]
         return [{"boxes": d.boxes, "labels": d.labels, "scores": d.scores, "grasps": g, "grasp_scores": s}
-                for d, g, s in zip(detections, top.grasps.split(counts), top.scores.split(counts))]
+                for d, g, s in zip(detections, top.grasps.split(counts), scores.split(counts))]
 
 
 def foreground_grasp_pairs(proposals: list[Tensor], matched: list[Tensor], labels: list[Tensor],

@@ -1,0 +1,51 @@
+"""``roigd calibrate``: make ROI-GD's grasp scores estimate how often a grasp is right."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import asdict
+from pathlib import Path
+
+from roigd.cli.output import emit_json, format_table
+from roigd.data.registry import FORMATS, open_dataset
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "calibrate", help="fit ROI-GD's grasp-score calibration on held-out images",
+        description="Run an ROI-GD checkpoint on held-out images (never the test set), judge every grasp "
+                    "of every found object by the rectangle metric, fit P(right) = sigmoid(a logit(score) + b) "
+                    "and write the checkpoint with that calibration: its grasp scores then estimate how "
+                    "often a grasp is right, so the paper's 0.5 threshold means 'more likely right than "
+                    "wrong'. Rankings and mAP do not change.")
+    parser.add_argument("--checkpoint", required=True, type=Path, help="ROI-GD checkpoint")
+    parser.add_argument("--data", required=True, type=Path, help="data set folder (held-out images)")
+    parser.add_argument("--format", required=True, choices=sorted(FORMATS), help="data set format")
+    parser.add_argument("--split", default="all", help="split to fit on (default: all; 'all' for every image)")
+    parser.add_argument("out", type=Path, help="calibrated checkpoint to write")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
+    parser.set_defaults(func=run)
+
+
+def _rows(rows) -> list[list[object]]:
+    return [[f"{r.low:.1f}-{r.high:.1f}", r.count, r.mean_score, r.accuracy] for r in rows]
+
+
+def run(args: argparse.Namespace) -> int:
+    from roigd.train.calibrate import calibrate_checkpoint
+
+    dataset = open_dataset(args.data, args.format, split=None)
+    split_ids = None if args.split == "all" else dataset.split_ids(args.split)
+    result = calibrate_checkpoint(args.checkpoint, dataset, split_ids, args.out, progress=not args.json)
+    if args.json:
+        emit_json({**asdict(result), "calibration": list(result.calibration), "out": str(args.out)})
+        return 0
+    a, b = result.calibration
+    print(f"{args.out}: grasp score = sigmoid({a:.3f} logit(p) + {b:.3f}), fitted on {result.grasps} grasps "
+          f"of {result.objects} found objects")
+    headers = ["score", "grasps", "mean score", "share right"]
+    print("\nbefore\n" + format_table(headers, _rows(result.before)))
+    print("\nafter\n" + format_table(headers, _rows(result.after)))
+    print(f"\nbest grasp right: {result.best_right:.3f}; best grasp above 0.5: "
+          f"{result.best_above_half_before:.3f} before, {result.best_above_half_after:.3f} after")
+    return 0
