@@ -20,7 +20,8 @@ Interface (torchvision's): ``model(images, targets)``.
   ``loss_grasp_reg`` (grasp losses already times ``grasp_loss_weight``; the
   total loss is their sum).
 - eval returns per image ``boxes`` (N, 4), ``labels`` (N,), ``scores`` (N,),
-  ``grasps`` (N, K, 5) best first and ``grasp_scores`` (N, K), in the
+  ``grasps`` (N, K, 5) best first and ``grasp_scores`` (N, K) (calibrated when the config has
+  ``grasp_score_calibration``), in the
   original image's pixels.
 
 A grasp ROI is the *proposal* a kept detection came from (the ROI whose
