@@ -64,6 +64,9 @@ def test_wrong_kinds_are_refused(tmp_path, capsys) -> None:
         combine_cascade(roigd, grasp, tmp_path / "out.pt")
     assert main(["combine", "--detector", str(grasp), "--grasper", str(grasp), str(tmp_path / "out.pt")]) == 2
     assert "fcgn checkpoint has no detector" in capsys.readouterr().err
+    det = _save(tmp_path / "det.pt", "faster-rcnn", 0, 1)
+    with pytest.raises(DataError, match="a roigd checkpoint has no grasper"):
+        combine_cascade(det, roigd, tmp_path / "out.pt")
 
 
 def test_cli_writes_a_cascade(tmp_path, capsys) -> None:

@@ -59,9 +59,9 @@ def combine_cascade(detector_path: str | Path, grasper_path: str | Path, target:
     """
     detector_path, grasper_path = Path(detector_path), Path(grasper_path)
     det, grasp = load_checkpoint(detector_path), load_checkpoint(grasper_path)
-    config = _merged_config(det.model_config, grasp.model_config, grasper_path)
     state = {**{f"detector.{k}": v for k, v in _part_state(det, "detector", detector_path).items()},
              **{f"grasper.{k}": v for k, v in _part_state(grasp, "grasper", grasper_path).items()}}
+    config = _merged_config(det.model_config, grasp.model_config, grasper_path)
     combined = Checkpoint(model_kind="cascade", model_config=config.to_dict(), label_map=det.label_map,
                           step=max(det.step, grasp.step), model=state,
                           metrics={"detector_step": det.step, "grasper_step": grasp.step,
