@@ -69,18 +69,19 @@ def assign_grasp_targets(coder: GraspCoder, rois: Tensor, grid: tuple[int, int],
     num_rois, num_anchors = rois.shape[0], gh * gw * k
     deltas = rois.new_zeros((num_rois * num_anchors, 5))
     counts = rois.new_zeros((num_rois * num_anchors,))
+    near = None
     if grasps.shape[0] > 0:
-        anchor_index, pair_index = _matching_anchors(coder, rois, grid, grasps, pair_roi, positive_angle)
-        flat_anchors = coder.anchors(rois, grid).reshape(-1, 5)[anchor_index]
-        clamped = clamp_centres(grasps, rois[pair_roi])[pair_index]
-        deltas = deltas.index_add(0, anchor_index, coder.encode(clamped, flat_anchors))
+        anchors = coder.anchors(rois, grid)
+        centres = clamp_centres(grasps, rois[pair_roi])
+        anchor_index, pair_index = _matching_anchors(coder, rois, grid, centres, pair_roi, positive_angle)
+        flat_anchors = anchors.reshape(-1, 5)[anchor_index]
+        deltas = deltas.index_add(0, anchor_index, coder.encode(centres[pair_index], flat_anchors))
         counts = counts.index_add(0, anchor_index, torch.ones_like(anchor_index, dtype=counts.dtype))
+        if near_correct:
+            near = near_correct_anchors(anchors, centres, pair_roi)
     positive = (counts > 0).view(num_rois, num_anchors)
     mean = deltas / counts.clamp(min=1.0)[:, None]
-    ignore = torch.zeros_like(positive)
-    if near_correct and grasps.shape[0] > 0:
-        near = near_correct_anchors(coder.anchors(rois, grid), clamp_centres(grasps, rois[pair_roi]), pair_roi)
-        ignore = near & ~positive
+    ignore = torch.zeros_like(positive) if near is None else near & ~positive
     return GraspTargets(positive=positive, deltas=mean.view(num_rois, num_anchors, 5), ignore=ignore)
 
 
@@ -112,17 +113,19 @@ def clamp_centres(grasps: Tensor, boxes: Tensor) -> Tensor:
     return torch.cat([x[:, None], y[:, None], grasps[:, 2:]], dim=1)
 
 
-def _matching_anchors(coder: GraspCoder, rois: Tensor, grid: tuple[int, int], grasps: Tensor,
+def _matching_anchors(coder: GraspCoder, rois: Tensor, grid: tuple[int, int], centres: Tensor,
                       pair_roi: Tensor, positive_angle: float) -> tuple[Tensor, Tensor]:
-    """Flat anchor indices (M,) into (R * A) and the pair index (M,) of each match."""
+    """Flat anchor indices (M,) into (R * A) and the pair index (M,) of each match.
+
+    centres: the paired grasps (P, 5) with centres already clamped into their ROIs.
+    """
     gh, gw = grid
     k = coder.num_angles
     boxes = rois[pair_roi]
-    centres = clamp_centres(grasps, boxes)
     cells = coder.cell_sizes(boxes, grid).clamp(min=1e-6)
     col = ((centres[:, 0] - boxes[:, 0]) / cells[:, 0]).floor().long().clamp(0, gw - 1)
     row = ((centres[:, 1] - boxes[:, 1]) / cells[:, 1]).floor().long().clamp(0, gh - 1)
-    angle_gap = normalize_angle(grasps[:, 4, None] - coder.anchor_angles(grasps.device)[None, :]).abs()
+    angle_gap = normalize_angle(centres[:, 4, None] - coder.anchor_angles(centres.device)[None, :]).abs()
     pair_index, angle_index = torch.nonzero(angle_gap <= positive_angle + 1e-6, as_tuple=True)
     cell = (row * gw + col)[pair_index]
     anchor_index = (pair_roi[pair_index] * (gh * gw) + cell) * k + angle_index
