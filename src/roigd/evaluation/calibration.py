@@ -23,10 +23,9 @@ import numpy as np
 
 from roigd.data.base import GraspDataset
 from roigd.errors import UsageError
-from roigd.evaluation.metrics import Detections, GroundTruth, match_detections
 from roigd.evaluation.predictions import ImagePredictions
+from roigd.evaluation.scoring import found_objects, has_label_or_box
 from roigd.geometry import rectangle_metric
-from roigd.records import Annotation
 
 BIN_EDGES = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 """Score bins of the reliability table."""
@@ -43,48 +42,28 @@ class GraspOutcomes:
     objects: int
 
 
-def _found_detections(pred: ImagePredictions, ann: Annotation) -> list[tuple[int, int]]:
-    """(detection index, object position) of the image's found objects (VOC matching, same class)."""
-    names = sorted(set(ann.class_names) | {d.label for d in pred.detections})
-    ids = {name: i for i, name in enumerate(names)}
-    dets = Detections(boxes=[d.box for d in pred.detections], labels=[ids[d.label] for d in pred.detections],
-                      scores=[d.score for d in pred.detections],
-                      top_grasps=np.full((len(pred.detections), 5), np.nan))
-    truth = GroundTruth(boxes=ann.boxes, labels=[ids[n] for n in ann.class_names], grasps=ann.grasps,
-                        grasp_owner=ann.grasp_owner)
-    match = match_detections(dets, truth)
-    return [(int(i), int(match.gt_index[i])) for i in np.flatnonzero(match.first)]
-
-
 def grasp_outcomes(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
                    ids: Sequence[str]) -> GraspOutcomes:
     """Score and outcome of every grasp of every found object with ground-truth grasps in ``ids``.
 
-    Single-object data (or predictions without labels or boxes): the
-    image's top detection, judged against all the image's grasps.
+    Found objects are matched as mAP matches them
+    (:func:`roigd.evaluation.scoring.found_objects`). Single-object data (or
+    predictions without labels and boxes): the image's top detection, judged
+    against all the image's grasps.
     """
-    scores: list[np.ndarray] = []
-    right: list[np.ndarray] = []
-    objects = 0
-    for image_id in ids:
-        pred = predictions.get(image_id)
-        ann = dataset.annotation(dataset.position(image_id))
-        if pred is None or not pred.detections or not ann.grasps.shape[0]:
-            continue
-        single = dataset.single_object or any(d.label is None or d.box is None for d in pred.detections)
-        found = [(pred.detections.index(pred.best()), -1)] if single else _found_detections(pred, ann)
-        for det_index, row in found:
-            own = ann.grasps if single else ann.grasps[ann.grasp_owner == row]
-            det = pred.detections[det_index]
-            if not own.shape[0] or not det.grasps.shape[0]:
-                continue
-            objects += 1
-            scores.append(np.asarray(det.grasp_scores, dtype=np.float64))
-            right.append(rectangle_metric(det.grasps, own))
-    if not scores:
+    annotations = [dataset.annotation(dataset.position(image_id)) for image_id in ids]
+    if dataset.single_object or not has_label_or_box(predictions):
+        judged = [(predictions[image_id].best(), ann.grasps) for image_id, ann in zip(ids, annotations)
+                  if image_id in predictions and predictions[image_id].detections and ann.grasps.shape[0]]
+    else:
+        judged = [(found.detection, found.grasps) for found in found_objects(annotations, ids, predictions)]
+    judged = [(det, own) for det, own in judged if det.grasps.shape[0]]
+    if not judged:
         return GraspOutcomes(np.zeros(0), np.zeros(0, dtype=bool), np.zeros(0, dtype=bool), 0)
+    scores = [np.asarray(det.grasp_scores, dtype=np.float64) for det, _ in judged]
+    right = [rectangle_metric(det.grasps, own) for det, own in judged]
     best = [np.arange(len(s)) == 0 for s in scores]
-    return GraspOutcomes(np.concatenate(scores), np.concatenate(right), np.concatenate(best), objects)
+    return GraspOutcomes(np.concatenate(scores), np.concatenate(right), np.concatenate(best), len(judged))
 
 
 def _logit(p: np.ndarray) -> np.ndarray:

@@ -41,7 +41,7 @@ from tqdm import tqdm
 from roigd.data.base import GraspDataset
 from roigd.errors import DataError
 from roigd.evaluation.metrics import (Detections, GroundTruth, accuracy, evaluate_detections,
-                                      grouped_rectangle_metric)
+                                      grouped_rectangle_metric, match_detections)
 from roigd.evaluation.predictions import Detection, ImagePredictions
 from roigd.records import Annotation
 
@@ -96,7 +96,8 @@ class ScoreResult:
         return out
 
 
-def _has_label_or_box(predictions: Mapping[str, ImagePredictions]) -> bool:
+def has_label_or_box(predictions: Mapping[str, ImagePredictions]) -> bool:
+    """True when some detection carries a label or a box: objects are then scored (module doc)."""
     return any(d.label is not None or d.box is not None for p in predictions.values() for d in p.detections)
 
 
@@ -132,18 +133,22 @@ def _ground_truth(annotations: Sequence[Annotation], class_ids: Mapping[str, int
         grasp_owner=np.concatenate(owners) if owners else np.zeros(0, np.int64))
 
 
+def _detection_rows(ids: Sequence[str], predictions: Mapping[str, ImagePredictions]) -> list[tuple[int, Detection]]:
+    """(image number in ``ids``, detection) of every detection, in the row order of :func:`_detections`."""
+    return [(number, det) for number, image_id in enumerate(ids)
+            for det in (predictions[image_id].detections if image_id in predictions else ())]
+
+
 def _detections(ids: Sequence[str], predictions: Mapping[str, ImagePredictions], class_ids: Mapping[str, int],
                 source: str | Path | None) -> Detections:
     """All detections of the scored images as flat arrays; DataError if one lacks a label or box."""
-    rows: list[tuple[int, Detection]] = []
-    for number, image_id in enumerate(ids):
-        pred = predictions.get(image_id)
-        for k, det in enumerate(pred.detections if pred is not None else ()):
-            if det.label is None or det.box is None:
-                missing = "label" if det.label is None else "box"
-                raise DataError(source, f"image {image_id!r}, detection {k}: has no {missing}; scoring objects "
-                                        "(when any prediction has a label or box) needs both")
-            rows.append((number, det))
+    rows = _detection_rows(ids, predictions)
+    for number, det in rows:
+        if det.label is None or det.box is None:
+            missing = "label" if det.label is None else "box"
+            k = predictions[ids[number]].detections.index(det)
+            raise DataError(source, f"image {ids[number]!r}, detection {k}: has no {missing}; scoring objects "
+                                    "(when any prediction has a label or box) needs both")
     nan_grasp = np.full(5, np.nan)
     return Detections(
         boxes=np.array([d.box for _, d in rows]).reshape(-1, 4),
@@ -187,6 +192,37 @@ def _object_scores(annotations: Sequence[Annotation], ids: Sequence[str],
             "found_grasp_accuracy": result.found_grasp_accuracy, "found": result.n_found}
 
 
+@dataclass(frozen=True)
+class FoundObject:
+    """A ground-truth object with grasps and the detection that found it (its first true positive).
+
+    grasps: (G, 5) the object's own ground-truth grasps.
+    """
+
+    image_id: str
+    detection: Detection
+    grasps: np.ndarray
+
+
+def found_objects(annotations: Sequence[Annotation], ids: Sequence[str],
+                  predictions: Mapping[str, ImagePredictions]) -> list[FoundObject]:
+    """The found objects of the images ``ids`` (annotations in the same order), matched as mAP matches.
+
+    Needs labels and boxes on every detection (DataError otherwise).
+    """
+    class_ids = _class_ids(annotations, predictions)
+    truth = _ground_truth(annotations, class_ids)
+    match = match_detections(_detections(ids, predictions, class_ids, None), truth)
+    rows = _detection_rows(ids, predictions)
+    found = []
+    for i in np.flatnonzero(match.first):
+        own = truth.grasps[truth.grasp_owner == match.gt_index[i]]
+        if own.shape[0]:
+            number, det = rows[i]
+            found.append(FoundObject(image_id=ids[number], detection=det, grasps=own))
+    return found
+
+
 def score(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
           split_ids: Sequence[str] | None = None, *, source: str | Path | None = None,
           progress: bool = False) -> ScoreResult:
@@ -209,7 +245,7 @@ def score(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
     annotations = [dataset.annotation(pos) for pos in bar]
     per_image = _top1(annotations, ids, predictions)
     grasp_accuracy = accuracy(per_image.values())
-    if not _has_label_or_box(predictions):
+    if not has_label_or_box(predictions):
         return ScoreResult(grasp_accuracy=grasp_accuracy, per_image=per_image, images=len(ids))
     return ScoreResult(grasp_accuracy=grasp_accuracy, per_image=per_image, images=len(ids),
                        **_object_scores(annotations, ids, predictions, source))
