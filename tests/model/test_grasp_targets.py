@@ -182,3 +182,68 @@ def test_ignored_anchors_are_never_mined() -> None:
     mined = mine_hard_negatives(losses, t.positive, 3.0, t.ignore)
     assert int(mined.sum()) == 6 and not (mined & t.ignore).any()
     assert bool(mined[0, _index(0, 0, 0)])
+
+
+def _assign_zone(grasps: list[list[float]], rois: torch.Tensor = ROI, pair_roi: list[int] | None = None,
+                 positive_iou: float = 0.4, near_correct: bool = False):
+    g = torch.tensor(grasps, dtype=torch.float32).reshape(-1, 5)
+    pairs = torch.tensor(pair_roi if pair_roi is not None else [0] * g.shape[0], dtype=torch.long)
+    return assign_grasp_targets(CODER, rois, GRID, g, pairs, positive_angle=22.5, near_correct=near_correct,
+                                positive_iou=positive_iou)
+
+
+def test_positive_zone_adds_the_cells_along_the_opening() -> None:
+    grasp = [35.0, 35.0, 40.0, 10.0, 10.0]
+    paper = _assign([grasp])
+    zoned = _assign_zone([grasp])
+    assert torch.nonzero(paper.positive[0]).flatten().tolist() == [_index(3, 3, 2)]
+    # the cells 10 px left and right: overlap (1 - 10 cos10 / 40)(1 - 10 sin10 / 10) = 0.62 >= 0.571 (IoU 0.4);
+    # 20 px away: (1 - 0.49)(1 - 0.35) = 0.33; 10 px up or down: (1 - 0.04)(1 - 0.98) = 0.01
+    added = sorted(torch.nonzero(zoned.positive[0] & ~paper.positive[0]).flatten().tolist())
+    assert added == [_index(3, 2, 2), _index(3, 4, 2)]
+    anchors = CODER.anchors(ROI, GRID)[0]
+    for i in added:
+        torch.testing.assert_close(zoned.deltas[0, i], CODER.encode(torch.tensor(grasp), anchors[i]))
+    # the cell-rule positive keeps the paper's target
+    torch.testing.assert_close(zoned.deltas[0, _index(3, 3, 2)], paper.deltas[0, _index(3, 3, 2)])
+
+
+def test_positive_zone_is_the_rectangle_iou_at_the_anchor() -> None:
+    """Cross-check against the exact polygon IoU of roigd.geometry on random grasps."""
+    from roigd.geometry import angle_difference, rotated_iou
+
+    gen = torch.Generator().manual_seed(1)
+    anchors = CODER.anchors(ROI, GRID)[0].double().numpy()
+    checked = 0
+    for _ in range(20):
+        x, y = (5 + torch.rand(2, generator=gen) * 60).tolist()
+        w, h = (10 + torch.rand(2, generator=gen) * 40).tolist()
+        theta = float(torch.rand(1, generator=gen) * 180 - 90)
+        grasp = [x, y, w, h, theta]
+        paper, zoned = _assign([grasp]), _assign_zone([grasp], positive_iou=0.4)
+        moved = anchors.copy()
+        moved[:, 2:5] = [w, h, theta]
+        iou = rotated_iou(moved, np.array([grasp])).ravel()
+        in_zone = (iou >= 0.4 - 1e-6) & (angle_difference(anchors[:, 4], theta) <= 22.5 + 1e-6)
+        cell = paper.positive[0].numpy()
+        np.testing.assert_array_equal(zoned.positive[0].numpy(), cell | in_zone)
+        checked += int((in_zone & ~cell).sum())
+    assert checked > 0
+
+
+def test_positive_zone_takes_the_grasp_of_the_largest_overlap() -> None:
+    near, far = [33.0, 35.0, 40.0, 10.0, 0.0], [52.0, 35.0, 40.0, 10.0, 0.0]
+    t = _assign_zone([near, far])
+    anchors = CODER.anchors(ROI, GRID)[0]
+    i = _index(3, 4, 1)  # centre x = 45: overlap 0.70 with near (12 px), 0.825 with far (7 px, its cell is column 5)
+    assert t.positive[0, i]
+    torch.testing.assert_close(t.deltas[0, i], CODER.encode(torch.tensor(far), anchors[i]))
+
+
+def test_positive_zone_belongs_to_the_roi_of_the_grasp_and_leaves_the_rest_ignored() -> None:
+    rois = torch.cat([ROI, ROI])
+    t = _assign_zone([[35.0, 35.0, 40.0, 10.0, 0.0]], rois=rois, pair_roi=[1], near_correct=True)
+    assert not t.positive[0].any() and t.positive[1].sum() > 2
+    assert not (t.ignore & t.positive).any() and t.ignore[1].any()
+    strict = _assign_zone([[35.0, 35.0, 40.0, 10.0, 0.0]], rois=rois, pair_roi=[1], positive_iou=1.0)
+    assert torch.equal(strict.positive, _assign([[35.0, 35.0, 40.0, 10.0, 0.0]], rois=rois, pair_roi=[1]).positive)

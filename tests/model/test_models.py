@@ -243,3 +243,26 @@ def test_ignore_zone_changes_only_the_mined_negatives(kind: str, make_config, sc
     zoned = model(images, targets)
     assert torch.equal(paper["loss_grasp_reg"], zoned["loss_grasp_reg"])
     assert not torch.equal(paper["loss_grasp_cls"], zoned["loss_grasp_cls"])
+
+
+@pytest.mark.parametrize("kind", ["roigd", "fcgn"])
+def test_positive_zone_reaches_the_grasp_losses(kind: str, make_config, scenes) -> None:
+    images, targets = scenes
+    model = build_model(kind, 2, make_config())
+    model.train()
+    torch.manual_seed(0)
+    paper = model(images, targets)
+    model.config = model.config.replace(grasp_positive_iou=0.3)
+    torch.manual_seed(0)
+    zoned = model(images, targets)
+    assert all(math.isfinite(v.item()) for v in zoned.values())
+    assert not torch.equal(paper["loss_grasp_reg"], zoned["loss_grasp_reg"])
+    for name in set(paper) - {"loss_grasp_cls", "loss_grasp_reg"}:  # the detector's losses do not move
+        assert torch.equal(paper[name], zoned[name])
+
+
+def test_positive_iou_must_be_an_iou() -> None:
+    for bad in (0.0, -0.1, 1.5):
+        with pytest.raises(UsageError, match="grasp_positive_iou"):
+            ModelConfig(grasp_positive_iou=bad)
+    assert ModelConfig(grasp_positive_iou=1.0).grasp_positive_iou == 1.0

@@ -93,6 +93,12 @@ class ModelConfig:
             a correct grasp (rectangle metric) of its object would be (not in
             the paper; see :mod:`roigd.model.grasp_targets`). The synth preset
             uses it; the paper's presets do not.
+        grasp_positive_iou: ``None`` (the paper: only the cell holding a
+            grasp's centre is positive) or an IoU in (0, 1]: anchors of the
+            right angle where a rectangle of the grasp's size would overlap
+            the grasp by at least this are positives too, regressing onto it
+            (not in the paper; see :mod:`roigd.model.grasp_targets`). The
+            synth preset uses 0.4.
         grasp_loss_weight: weight of the ROI-averaged grasp loss (1.0 VMRD,
             0.2 Cornell/Jacquard).
         grasp_reg_weight: beta, the weight of the grasp smooth-L1 (10).
@@ -156,6 +162,7 @@ class ModelConfig:
     grasp_positive_angle: float | None = None
     grasp_hard_negative_ratio: float = 3.0
     grasp_ignore_near: bool = False
+    grasp_positive_iou: float | None = None
     grasp_loss_weight: float = 1.0
     grasp_reg_weight: float = 10.0
     grasp_target_std: float = 0.4
@@ -183,6 +190,8 @@ class ModelConfig:
             raise UsageError("model config: grasp_anchor_size and grasp_target_std must be > 0")
         if not self.rpn_anchor_sizes or not self.rpn_aspect_ratios:
             raise UsageError("model config: rpn_anchor_sizes and rpn_aspect_ratios must not be empty")
+        if self.grasp_positive_iou is not None and not 0.0 < float(self.grasp_positive_iou) <= 1.0:
+            raise UsageError(f"model config: grasp_positive_iou must be in (0, 1] or None, got {self.grasp_positive_iou}")
         calibration = self.grasp_score_calibration
         if calibration is not None and (len(calibration) != 2 or not float(calibration[0]) > 0):
             raise UsageError(f"model config: grasp_score_calibration must be (a, b) with a > 0, got {calibration}")

@@ -72,7 +72,7 @@ class FCGN(nn.Module):
         pair_roi = torch.cat([torch.full((t["grasps"].shape[0],), i, dtype=torch.long, device=rois.device)
                               for i, t in enumerate(targets)])
         grasp_targets = assign_grasp_targets(self.coder, rois, grid, grasps, pair_roi, self.config.positive_angle,
-                                              self.config.grasp_ignore_near)
+                                              self.config.grasp_ignore_near, self.config.grasp_positive_iou)
         losses = grasp_losses(class_logits, deltas, grasp_targets, self.config.grasp_hard_negative_ratio,
                               self.config.grasp_reg_weight)
         return {name: self.config.grasp_loss_weight * value for name, value in losses.items()}

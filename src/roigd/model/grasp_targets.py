@@ -29,6 +29,16 @@ Rules (``docs/method.md``, Training targets):
   the cell beside a positive, whose pooled features are nearly the same
   (a 60 px ROI spans 4 stride-16 feature pixels, 7 cells), is the hardest
   negative, and the classifier's scores cannot separate right from wrong.
+- Optional positive zone (``positive_iou``; not in the paper): an anchor that
+  is not positive by the cell rule becomes positive for one of its ROI's own
+  grasps g when its angle is within ``positive_angle`` of g's and a rectangle
+  of g's size at the anchor's centre overlaps g with IoU >= ``positive_iou``
+  (the same closed form); among several such grasps it regresses to the one
+  of the largest overlap. The paper's single positive cell per grasp leaves
+  the regressor untrained on the anchors around it, whose scores are as high;
+  the zone trains those anchors to score high *and* to regress onto the grasp
+  (as centre sampling does for object detectors). Cell-rule positives keep
+  the paper's targets.
 """
 
 from __future__ import annotations
@@ -59,10 +69,12 @@ class GraspTargets:
 
 
 def assign_grasp_targets(coder: GraspCoder, rois: Tensor, grid: tuple[int, int], grasps: Tensor,
-                         pair_roi: Tensor, positive_angle: float, near_correct: bool = False) -> GraspTargets:
+                         pair_roi: Tensor, positive_angle: float, near_correct: bool = False,
+                         positive_iou: float | None = None) -> GraspTargets:
     """Targets for ROIs (R, 4) px from grasps (P, 5) paired to ROIs by ``pair_roi`` (P,).
 
-    ``near_correct`` adds the ignore zone of the module docstring.
+    ``near_correct`` adds the ignore zone, ``positive_iou`` (in (0, 1]) the
+    positive zone of the module docstring.
     """
     gh, gw = grid
     k = coder.num_angles
@@ -77,20 +89,31 @@ def assign_grasp_targets(coder: GraspCoder, rois: Tensor, grid: tuple[int, int],
         flat_anchors = anchors.reshape(-1, 5)[anchor_index]
         deltas = deltas.index_add(0, anchor_index, coder.encode(centres[pair_index], flat_anchors))
         counts = counts.index_add(0, anchor_index, torch.ones_like(anchor_index, dtype=counts.dtype))
+        if near_correct or positive_iou is not None:
+            overlap, angle_gap = anchor_overlaps(anchors, centres, pair_roi)
+        if positive_iou is not None:
+            zone_index, zone_pair = _zone_matches(overlap, angle_gap, pair_roi, counts.view(num_rois, num_anchors) > 0,
+                                                  positive_angle, positive_iou)
+            flat_zone = anchors.reshape(-1, 5)[zone_index]
+            deltas = deltas.index_add(0, zone_index, coder.encode(centres[zone_pair], flat_zone))
+            counts = counts.index_add(0, zone_index, torch.ones_like(zone_index, dtype=counts.dtype))
         if near_correct:
-            near = near_correct_anchors(anchors, centres, pair_roi)
+            near = _any_per_roi(_near_correct(overlap, angle_gap), pair_roi, num_rois)
     positive = (counts > 0).view(num_rois, num_anchors)
     mean = deltas / counts.clamp(min=1.0)[:, None]
     ignore = torch.zeros_like(positive) if near is None else near & ~positive
     return GraspTargets(positive=positive, deltas=mean.view(num_rois, num_anchors, 5), ignore=ignore)
 
 
-def near_correct_anchors(anchors: Tensor, grasps: Tensor, pair_roi: Tensor) -> Tensor:
-    """(R, A) bool: anchors (R, A, 5) standing where a correct grasp of their ROI would be.
+def anchor_overlaps(anchors: Tensor, grasps: Tensor, pair_roi: Tensor) -> tuple[Tensor, Tensor]:
+    """Closed-form overlap and angle gap (P, A) of each grasp with each anchor of its ROI.
 
-    grasps (P, 5) px belong to ROIs ``pair_roi`` (P,); see the module
-    docstring for the rule (the rectangle metric for a rectangle of the
-    grasp's size centred on the anchor).
+    anchors (R, A, 5), grasps (P, 5) px of ROIs ``pair_roi`` (P,). overlap is
+    ``(1 - |u|/w)(1 - |v|/h)`` clamped at 0 for the anchor centre's shift
+    (u, v) along the grasp's w and h sides: the intersection over the area of
+    a rectangle of the grasp's size at the anchor's centre (its IoU with the
+    grasp is ``o / (2 - o)``). angle_gap: |anchor angle - grasp angle| in
+    degrees modulo 180.
     """
     own = anchors[pair_roi]  # (P, A, 5)
     theta = torch.deg2rad(grasps[:, 4])[:, None]
@@ -100,10 +123,52 @@ def near_correct_anchors(anchors: Tensor, grasps: Tensor, pair_roi: Tensor) -> T
     along_w = (dx * torch.cos(theta) - dy * torch.sin(theta)).abs() / grasps[:, 2, None].clamp(min=1e-6)
     along_h = (dx * torch.sin(theta) + dy * torch.cos(theta)).abs() / grasps[:, 3, None].clamp(min=1e-6)
     overlap = (1.0 - along_w).clamp(min=0.0) * (1.0 - along_h).clamp(min=0.0)
-    close_angle = normalize_angle(own[..., 4] - grasps[:, 4, None]).abs() < RECT_METRIC_ANGLE
-    near = (overlap > 2 * RECT_METRIC_IOU / (1 + RECT_METRIC_IOU)) & close_angle
-    hits = anchors.new_zeros(anchors.shape[:2]).index_add(0, pair_roi, near.to(anchors.dtype))
-    return hits > 0
+    return overlap, normalize_angle(own[..., 4] - grasps[:, 4, None]).abs()
+
+
+def _iou_to_overlap(iou: float) -> float:
+    """The overlap o of :func:`anchor_overlaps` at which the IoU o / (2 - o) equals ``iou``."""
+    return 2.0 * iou / (1.0 + iou)
+
+
+def _near_correct(overlap: Tensor, angle_gap: Tensor) -> Tensor:
+    """(P, A) bool: a rectangle of the grasp's size at the anchor would pass the rectangle metric."""
+    return (overlap > _iou_to_overlap(RECT_METRIC_IOU)) & (angle_gap < RECT_METRIC_ANGLE)
+
+
+def _any_per_roi(hits: Tensor, pair_roi: Tensor, num_rois: int) -> Tensor:
+    """(R, A) bool: per ROI, any of its pairs' rows of ``hits`` (P, A)."""
+    total = hits.new_zeros((num_rois, hits.shape[1]), dtype=torch.float32)
+    return total.index_add(0, pair_roi, hits.to(torch.float32)) > 0
+
+
+def near_correct_anchors(anchors: Tensor, grasps: Tensor, pair_roi: Tensor) -> Tensor:
+    """(R, A) bool: anchors (R, A, 5) standing where a correct grasp of their ROI would be.
+
+    grasps (P, 5) px belong to ROIs ``pair_roi`` (P,); see the module
+    docstring for the rule (the rectangle metric for a rectangle of the
+    grasp's size centred on the anchor).
+    """
+    overlap, angle_gap = anchor_overlaps(anchors, grasps, pair_roi)
+    return _any_per_roi(_near_correct(overlap, angle_gap), pair_roi, anchors.shape[0])
+
+
+def _zone_matches(overlap: Tensor, angle_gap: Tensor, pair_roi: Tensor, positive: Tensor,
+                  positive_angle: float, positive_iou: float) -> tuple[Tensor, Tensor]:
+    """Flat anchor indices (M,) into (R * A) and pair indices (M,) of the positive zone.
+
+    overlap, angle_gap (P, A) from :func:`anchor_overlaps`; positive (R, A)
+    the cell-rule positives, left out. Each zone anchor takes the pair(s) of
+    the largest overlap among its ROI's qualifying pairs (ties: all of them).
+    """
+    num_rois, num_anchors = positive.shape
+    score = torch.where((overlap >= _iou_to_overlap(positive_iou) - 1e-6) & (angle_gap <= positive_angle + 1e-6)
+                        & ~positive[pair_roi], overlap, torch.zeros_like(overlap))
+    flat = (pair_roi[:, None] * num_anchors + torch.arange(num_anchors, device=overlap.device)[None, :])
+    best = score.new_zeros(num_rois * num_anchors).scatter_reduce(0, flat.reshape(-1), score.reshape(-1), "amax")
+    winner = (score > 0) & (score == best[flat])
+    pair_index, anchor = torch.nonzero(winner, as_tuple=True)
+    return pair_roi[pair_index] * num_anchors + anchor, pair_index
 
 
 def clamp_centres(grasps: Tensor, boxes: Tensor) -> Tensor:

@@ -97,7 +97,7 @@ class ROIGD(GeneralizedRCNN):
         class_logits, deltas = self.grasp_head(pooled[pos])
         grasp_targets = assign_grasp_targets(self.coder, rois, self.grid, grasps, pair_roi,
                                              self.config.positive_angle,
-                                             self.config.grasp_ignore_near)
+                                             self.config.grasp_ignore_near, self.config.grasp_positive_iou)
         return grasp_losses(class_logits, deltas, grasp_targets, self.config.grasp_hard_negative_ratio,
                             self.config.grasp_reg_weight)
 

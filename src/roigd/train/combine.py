@@ -24,7 +24,7 @@ from roigd.train.checkpoint import Checkpoint, load_checkpoint, model_from_check
 
 #: Model-config fields that only change how the grasp head is trained.
 GRASP_TRAINING_FIELDS = ("grasp_positive_angle", "grasp_hard_negative_ratio", "grasp_ignore_near",
-                         "grasp_loss_weight", "grasp_reg_weight")
+                         "grasp_positive_iou", "grasp_loss_weight", "grasp_reg_weight")
 
 _PARTS = {"detector": ("faster-rcnn", "detector."), "grasper": ("fcgn", "grasper.")}
 

@@ -63,7 +63,8 @@ def _synth() -> Preset:
                         object_head="light", roi_batch_size_per_image=64, grasp_head_channels=128,
                         rpn_pre_nms_top_n_train=2000, rpn_post_nms_top_n_train=300,
                         rpn_pre_nms_top_n_test=1000, rpn_post_nms_top_n_test=100,
-                        rpn_anchor_sizes=(32, 64, 128, 256), grasp_ignore_near=True)
+                        rpn_anchor_sizes=(32, 64, 128, 256), grasp_ignore_near=True,
+                        grasp_positive_iou=0.4)
     train = TrainConfig(lr=0.005, momentum=0.9, weight_decay=1e-4, batch_size=4, steps=SYNTH_STEPS,
                         lr_schedule="cosine", warmup_steps=200, val_every=500, val_max_images=50,
                         checkpoint_every=250, workers=1, augment=AugmentConfig())
