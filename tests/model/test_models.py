@@ -231,30 +231,28 @@ def test_narrow_grasp_head_in_models(make_config, scenes) -> None:
         assert all(math.isfinite(v.item()) for v in losses.values())
 
 
-@pytest.mark.parametrize("kind", ["roigd", "fcgn"])
-def test_ignore_zone_changes_only_the_mined_negatives(kind: str, make_config, scenes) -> None:
+def _losses_before_and_after(kind: str, config: ModelConfig, scenes, **changes) -> tuple[dict, dict]:
+    """The training losses of one model on ``scenes`` with ``config`` and with ``changes`` to it, same seed."""
     images, targets = scenes
-    model = build_model(kind, 2, make_config())
+    model = build_model(kind, 2, config)
     model.train()
     torch.manual_seed(0)
-    paper = model(images, targets)
-    model.config = model.config.replace(grasp_ignore_near=True)
+    before = model(images, targets)
+    model.config = model.config.replace(**changes)
     torch.manual_seed(0)
-    zoned = model(images, targets)
+    return before, model(images, targets)
+
+
+@pytest.mark.parametrize("kind", ["roigd", "fcgn"])
+def test_ignore_zone_changes_only_the_mined_negatives(kind: str, make_config, scenes) -> None:
+    paper, zoned = _losses_before_and_after(kind, make_config(), scenes, grasp_ignore_near=True)
     assert torch.equal(paper["loss_grasp_reg"], zoned["loss_grasp_reg"])
     assert not torch.equal(paper["loss_grasp_cls"], zoned["loss_grasp_cls"])
 
 
 @pytest.mark.parametrize("kind", ["roigd", "fcgn"])
 def test_positive_zone_reaches_the_grasp_losses(kind: str, make_config, scenes) -> None:
-    images, targets = scenes
-    model = build_model(kind, 2, make_config())
-    model.train()
-    torch.manual_seed(0)
-    paper = model(images, targets)
-    model.config = model.config.replace(grasp_positive_iou=0.3)
-    torch.manual_seed(0)
-    zoned = model(images, targets)
+    paper, zoned = _losses_before_and_after(kind, make_config(), scenes, grasp_positive_iou=0.3)
     assert all(math.isfinite(v.item()) for v in zoned.values())
     assert not torch.equal(paper["loss_grasp_reg"], zoned["loss_grasp_reg"])
     for name in set(paper) - {"loss_grasp_cls", "loss_grasp_reg"}:  # the detector's losses do not move
