@@ -75,3 +75,17 @@ def test_cli_writes_a_cascade(tmp_path, capsys) -> None:
     assert main(["combine", "--detector", str(det), "--grasper", str(grasp), str(tmp_path / "c.pt")]) == 0
     assert "cascade of a detector after 5 steps and a grasper after 7 steps" in capsys.readouterr().out
     assert load_checkpoint(tmp_path / "c.pt").model_kind == "cascade"
+
+
+def test_grasp_threshold_is_set_and_checked(tmp_path, capsys) -> None:
+    det = _save(tmp_path / "det.pt", "faster-rcnn", 0, 5)
+    grasp = _save(tmp_path / "fcgn.pt", "fcgn", 1, 7)
+    combine_cascade(det, grasp, tmp_path / "a.pt")
+    assert load_model(tmp_path / "a.pt").config.cascade_grasp_thresh == 0.25
+    assert main(["combine", "--detector", str(det), "--grasper", str(grasp), "--grasp-thresh", "0.2",
+                 str(tmp_path / "b.pt")]) == 0
+    assert "grasp threshold 0.2," in capsys.readouterr().out
+    assert load_model(tmp_path / "b.pt").config.cascade_grasp_thresh == 0.2
+    with pytest.raises(UsageError, match="grasp threshold must be in"):
+        combine_cascade(det, grasp, tmp_path / "c.pt", grasp_thresh=1.5)
+    assert not (tmp_path / "c.pt").exists()

@@ -49,8 +49,14 @@ def _merged_config(detector: dict, grasper: dict, grasper_path: Path) -> ModelCo
     return ModelConfig.from_dict({**det, **{name: grasp[name] for name in GRASP_TRAINING_FIELDS}})
 
 
-def combine_cascade(detector_path: str | Path, grasper_path: str | Path, target: str | Path) -> Checkpoint:
+def combine_cascade(detector_path: str | Path, grasper_path: str | Path, target: str | Path,
+                    grasp_thresh: float | None = None) -> Checkpoint:
     """Write a ``cascade`` checkpoint of a detector and a grasper to ``target``; returns it.
+
+    grasp_thresh: the cascade's ``cascade_grasp_thresh`` (FCGN grasps with a
+    graspable score above it are candidates); None keeps the grasper's
+    config value (the paper's 0.25 unless changed). It depends on how FCGN's
+    scores are spread, so choose it on held-out images, not the test set.
 
     The result is checked by rebuilding the network and loading its weights
     before it is written (atomically). Its ``step`` is the larger of the two
@@ -62,6 +68,10 @@ def combine_cascade(detector_path: str | Path, grasper_path: str | Path, target:
     state = {**{f"detector.{k}": v for k, v in _part_state(det, "detector", detector_path).items()},
              **{f"grasper.{k}": v for k, v in _part_state(grasp, "grasper", grasper_path).items()}}
     config = _merged_config(det.model_config, grasp.model_config, grasper_path)
+    if grasp_thresh is not None:
+        if not 0.0 <= float(grasp_thresh) < 1.0:
+            raise UsageError(f"the grasp threshold must be in [0, 1), got {grasp_thresh}")
+        config = config.replace(cascade_grasp_thresh=float(grasp_thresh))
     combined = Checkpoint(model_kind="cascade", model_config=config.to_dict(), label_map=det.label_map,
                           step=max(det.step, grasp.step), model=state,
                           metrics={"detector_step": det.step, "grasper_step": grasp.step,
