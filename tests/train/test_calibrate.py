@@ -52,7 +52,7 @@ def test_only_roigd_and_enough_grasps(tmp_path, tiny_vmrd, capsys) -> None:
     fcgn = _save(tmp_path / "fcgn.pt", "fcgn", 0, 1)
     args = ["calibrate", "--data", str(tiny_vmrd), "--format", "vmrd", "--split", "test"]
     assert main(args + ["--checkpoint", str(fcgn), str(tmp_path / "out.pt")]) == 2
-    assert "calibrate fits ROI-GD's grasp scores; this is a fcgn model" in capsys.readouterr().err
+    assert "or the cascade's grasp threshold; this is a fcgn model" in capsys.readouterr().err
     untrained = _save(tmp_path / "roigd.pt", "roigd", 0, 1)
     assert main(args + ["--checkpoint", str(untrained), str(tmp_path / "out.pt")]) == 2
     assert "calibration needs at least 20 judged grasps" in capsys.readouterr().err

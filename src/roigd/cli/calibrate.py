@@ -1,4 +1,5 @@
-"""``roigd calibrate``: make ROI-GD's grasp scores estimate how often a grasp is right."""
+"""``roigd calibrate``: make ROI-GD's grasp scores estimate how often a grasp is right,
+or choose the cascade's grasp threshold; both on held-out images."""
 
 from __future__ import annotations
 
@@ -12,13 +13,15 @@ from roigd.data.registry import FORMATS, open_dataset
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "calibrate", help="fit ROI-GD's grasp-score calibration on held-out images",
-        description="Run an ROI-GD checkpoint on held-out images (never the test set), judge every grasp "
+        "calibrate", help="fit ROI-GD's grasp-score calibration, or the cascade's grasp threshold, on held-out images",
+        description="ROI-GD: run the checkpoint on held-out images (never the test set), judge every grasp "
                     "of every found object by the rectangle metric, fit P(right) = sigmoid(a logit(score) + b) "
                     "and write the checkpoint with that calibration: its grasp scores then estimate how "
                     "often a grasp is right, so the paper's 0.5 threshold means 'more likely right than "
-                    "wrong'. Rankings and mAP do not change.")
-    parser.add_argument("--checkpoint", required=True, type=Path, help="ROI-GD checkpoint")
+                    "wrong'. Rankings and mAP do not change. Cascade: try every FCGN score threshold of "
+                    "0.05, 0.06, ..., 0.50 and write the checkpoint with the one of the highest mAP with "
+                    "grasp (ties: the closest to the paper's 0.25).")
+    parser.add_argument("--checkpoint", required=True, type=Path, help="ROI-GD or cascade checkpoint")
     parser.add_argument("--data", required=True, type=Path, help="data set folder (held-out images)")
     parser.add_argument("--format", required=True, choices=sorted(FORMATS), help="data set format")
     parser.add_argument("--split", default="all", help="split to fit on (default: all; 'all' for every image)")
@@ -33,12 +36,15 @@ def _rows(rows) -> list[list[object]]:
 
 def run(args: argparse.Namespace) -> int:
     from roigd.train.calibrate import calibrate_checkpoint
+    from roigd.train.checkpoint import load_checkpoint
 
     dataset = open_dataset(args.data, args.format, split=None)
     split_ids = None if args.split == "all" else dataset.split_ids(args.split)
+    if load_checkpoint(args.checkpoint).model_kind == "cascade":
+        return _run_cascade(args, dataset, split_ids)
     result = calibrate_checkpoint(args.checkpoint, dataset, split_ids, args.out, progress=not args.json)
     if args.json:
-        emit_json({**asdict(result), "calibration": list(result.calibration), "out": str(args.out)})
+        emit_json({"kind": "roigd", **asdict(result), "calibration": list(result.calibration), "out": str(args.out)})
         return 0
     a, b = result.calibration
     print(f"{args.out}: grasp score = sigmoid({a:.3f} logit(p) + {b:.3f}), fitted on {result.grasps} grasps "
@@ -48,4 +54,18 @@ def run(args: argparse.Namespace) -> int:
     print("\nafter\n" + format_table(headers, _rows(result.after)))
     print(f"\nbest grasp right: {result.best_right:.3f}; best grasp above 0.5: "
           f"{result.best_above_half_before:.3f} before, {result.best_above_half_after:.3f} after")
+    return 0
+
+
+def _run_cascade(args: argparse.Namespace, dataset, split_ids) -> int:
+    from roigd.train.cascade_threshold import choose_cascade_threshold
+
+    choice = choose_cascade_threshold(args.checkpoint, dataset, split_ids, args.out, progress=not args.json)
+    if args.json:
+        emit_json({"kind": "cascade", **asdict(choice), "out": str(args.out)})
+        return 0
+    print(f"{args.out}: cascade grasp threshold {choice.threshold:g} (was {choice.before:g}), chosen on "
+          f"{len(dataset.ids) if split_ids is None else len(split_ids)} images by mAP with grasp")
+    print(format_table(["threshold", "mAP with grasp", "found-object grasp accuracy"],
+                       [[r.threshold, r.map_grasp, r.found_grasp_accuracy] for r in choice.rows]))
     return 0

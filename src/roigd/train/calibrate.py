@@ -45,7 +45,8 @@ def calibrate_checkpoint(source: str | Path, dataset: GraspDataset, split_ids: S
     """
     checkpoint = load_checkpoint(source)
     if checkpoint.model_kind != "roigd":
-        raise UsageError(f"{source}: calibrate fits ROI-GD's grasp scores; this is a {checkpoint.model_kind} model")
+        raise UsageError(f"{source}: calibrate fits ROI-GD's grasp scores or the cascade's grasp threshold; "
+                         f"this is a {checkpoint.model_kind} model")
     raw = ModelConfig.from_dict(checkpoint.model_config).replace(grasp_score_calibration=None)
     loaded = model_from_checkpoint(replace(checkpoint, model_config=raw.to_dict()), source=source)
     result = evaluate_loaded(loaded, dataset, split_ids, EvalRequest(progress=progress))
