@@ -40,9 +40,11 @@ def run(args: argparse.Namespace) -> int:
 
     dataset = open_dataset(args.data, args.format, split=None)
     split_ids = None if args.split == "all" else dataset.split_ids(args.split)
-    if load_checkpoint(args.checkpoint).model_kind == "cascade":
-        return _run_cascade(args, dataset, split_ids)
-    result = calibrate_checkpoint(args.checkpoint, dataset, split_ids, args.out, progress=not args.json)
+    checkpoint = load_checkpoint(args.checkpoint)
+    if checkpoint.model_kind == "cascade":
+        return _run_cascade(args, dataset, split_ids, checkpoint)
+    result = calibrate_checkpoint(args.checkpoint, dataset, split_ids, args.out, progress=not args.json,
+                                  checkpoint=checkpoint)
     if args.json:
         emit_json({"kind": "roigd", **asdict(result), "calibration": list(result.calibration), "out": str(args.out)})
         return 0
@@ -57,10 +59,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_cascade(args: argparse.Namespace, dataset, split_ids) -> int:
+def _run_cascade(args: argparse.Namespace, dataset, split_ids, checkpoint) -> int:
     from roigd.train.cascade_threshold import choose_cascade_threshold
 
-    choice = choose_cascade_threshold(args.checkpoint, dataset, split_ids, args.out, progress=not args.json)
+    choice = choose_cascade_threshold(args.checkpoint, dataset, split_ids, args.out, progress=not args.json,
+                                      checkpoint=checkpoint)
     if args.json:
         emit_json({"kind": "cascade", **asdict(choice), "out": str(args.out)})
         return 0

@@ -43,12 +43,18 @@ class Cascade(nn.Module):
             return {**{f"det_{k}": v for k, v in det.items()}, **{f"fcgn_{k}": v for k, v in fcgn.items()}}
         detections = self.detector(images)
         candidates = self.grasper.all_grasps(images, score_thresh=self.config.cascade_grasp_thresh)
-        out = []
-        for det, found in zip(detections, candidates):
-            grasps, scores = assign_closest_grasps(det["boxes"], found.grasps, found.scores,
-                                                   self.config.grasp_top_k)
-            out.append({**det, "grasps": grasps, "grasp_scores": scores})
-        return out
+        return [attach_closest_grasps(det, found.grasps, found.scores, self.config.grasp_top_k)
+                for det, found in zip(detections, candidates)]
+
+
+def attach_closest_grasps(detections: dict[str, Tensor], grasps: Tensor, scores: Tensor,
+                          top_k: int) -> dict[str, Tensor]:
+    """One image's detector output with ``grasps`` / ``grasp_scores`` from the candidates (M, 5), (M,).
+
+    The cascade's eval output for that image (:func:`assign_closest_grasps`).
+    """
+    closest, closest_scores = assign_closest_grasps(detections["boxes"], grasps, scores, top_k)
+    return {**detections, "grasps": closest, "grasp_scores": closest_scores}
 
 
 def assign_closest_grasps(boxes: Tensor, grasps: Tensor, scores: Tensor, top_k: int) -> tuple[Tensor, Tensor]:

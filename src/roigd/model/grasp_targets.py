@@ -142,17 +142,6 @@ def _any_per_roi(hits: Tensor, pair_roi: Tensor, num_rois: int) -> Tensor:
     return total.index_add(0, pair_roi, hits.to(torch.float32)) > 0
 
 
-def near_correct_anchors(anchors: Tensor, grasps: Tensor, pair_roi: Tensor) -> Tensor:
-    """(R, A) bool: anchors (R, A, 5) standing where a correct grasp of their ROI would be.
-
-    grasps (P, 5) px belong to ROIs ``pair_roi`` (P,); see the module
-    docstring for the rule (the rectangle metric for a rectangle of the
-    grasp's size centred on the anchor).
-    """
-    overlap, angle_gap = anchor_overlaps(anchors, grasps, pair_roi)
-    return _any_per_roi(_near_correct(overlap, angle_gap), pair_roi, anchors.shape[0])
-
-
 def _zone_matches(overlap: Tensor, angle_gap: Tensor, pair_roi: Tensor, positive: Tensor,
                   positive_angle: float, positive_iou: float) -> tuple[Tensor, Tensor]:
     """Flat anchor indices (M,) into (R * A) and pair indices (M,) of the positive zone.

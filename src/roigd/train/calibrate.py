@@ -15,7 +15,7 @@ from roigd.data.base import GraspDataset
 from roigd.errors import UsageError
 from roigd.evaluation.calibration import ReliabilityRow, apply_platt, fit_platt, grasp_outcomes, reliability
 from roigd.model.config import ModelConfig
-from roigd.train.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
+from roigd.train.checkpoint import Checkpoint, load_checkpoint, model_from_checkpoint, save_checkpoint
 from roigd.train.evaluate import EvalRequest, evaluate_loaded
 
 
@@ -36,14 +36,17 @@ class CalibrationResult:
 
 
 def calibrate_checkpoint(source: str | Path, dataset: GraspDataset, split_ids: Sequence[str] | None,
-                         target: str | Path, progress: bool = True) -> CalibrationResult:
+                         target: str | Path, progress: bool = True,
+                         checkpoint: Checkpoint | None = None) -> CalibrationResult:
     """Run the ROI-GD checkpoint ``source`` uncalibrated on ``split_ids``, fit, write ``target``.
+
+    ``checkpoint``: ``source`` already loaded (read from ``source`` when None).
 
     ``target`` is ``source`` with ``grasp_score_calibration`` set (weights,
     training state and everything else unchanged). UsageError for a model
     other than ROI-GD, or when the images give too few judged grasps.
     """
-    checkpoint = load_checkpoint(source)
+    checkpoint = load_checkpoint(source) if checkpoint is None else checkpoint
     if checkpoint.model_kind != "roigd":
         raise UsageError(f"{source}: calibrate fits ROI-GD's grasp scores or the cascade's grasp threshold; "
                          f"this is a {checkpoint.model_kind} model")

@@ -27,9 +27,9 @@ from roigd.data.torch_dataset import GraspTorchDataset, collate
 from roigd.errors import UsageError
 from roigd.evaluation.predictions import ImagePredictions
 from roigd.evaluation.scoring import score
-from roigd.model.cascade import assign_closest_grasps
+from roigd.model.cascade import attach_closest_grasps
 from roigd.model.config import ModelConfig
-from roigd.train.checkpoint import LoadedModel, load_checkpoint, model_from_checkpoint, save_checkpoint
+from roigd.train.checkpoint import Checkpoint, LoadedModel, load_checkpoint, model_from_checkpoint, save_checkpoint
 from roigd.train.evaluate import to_image_predictions
 
 DEFAULT_GRID = tuple(round(0.05 + 0.01 * i, 2) for i in range(46))
@@ -79,21 +79,20 @@ def _run_once(loaded: LoadedModel, dataset: GraspTorchDataset, lowest: float, pr
 def replay_cascade(outputs: _ImageOutputs, threshold: float, top_k: int) -> dict[str, torch.Tensor]:
     """The cascade's eval output for one image at ``threshold`` (its forward's closest-grasp rule)."""
     keep = outputs.scores > threshold
-    grasps, scores = assign_closest_grasps(outputs.detections["boxes"], outputs.grasps[keep], outputs.scores[keep],
-                                           top_k)
-    return {**outputs.detections, "grasps": grasps, "grasp_scores": scores}
+    return attach_closest_grasps(outputs.detections, outputs.grasps[keep], outputs.scores[keep], top_k)
 
 
 def choose_cascade_threshold(source: str | Path, dataset: GraspDataset, split_ids: Sequence[str] | None,
                              target: str | Path, grid: Sequence[float] = DEFAULT_GRID,
-                             progress: bool = True) -> ThresholdChoice:
+                             progress: bool = True, checkpoint: Checkpoint | None = None) -> ThresholdChoice:
     """Pick the cascade checkpoint ``source``'s grasp threshold on ``split_ids``, write ``target``.
 
     ``target`` is ``source`` with ``cascade_grasp_thresh`` set (weights and
-    everything else unchanged). UsageError for a model other than the
+    everything else unchanged). ``checkpoint``: ``source`` already loaded
+    (read from ``source`` when None). UsageError for a model other than the
     cascade, a data set without objects, or an empty or out-of-range grid.
     """
-    checkpoint = load_checkpoint(source)
+    checkpoint = load_checkpoint(source) if checkpoint is None else checkpoint
     if checkpoint.model_kind != "cascade":
         raise UsageError(f"{source}: choosing a grasp threshold is for the cascade; this is a "
                          f"{checkpoint.model_kind} model")
