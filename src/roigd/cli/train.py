@@ -25,12 +25,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "latest.pt, best.pt). Start from a preset and change single settings; --resume "
                     "continues a stopped run exactly. Under `torchrun --nproc_per_node N` the batch is "
                     "shared over N processes (DDP: gloo on CPU, nccl on GPU).")
-    parser.add_argument("--data", required=True, type=Path, help="data set folder")
+    parser.add_argument("--data", required=True, type=Path, action="append",
+                        help="data set folder; repeat to train on several (image ids become FOLDER/ID)")
     parser.add_argument("--format", required=True, choices=sorted(FORMATS), help="data set format")
     parser.add_argument("--model", choices=MODEL_KINDS, help="network (default: roigd)")
     parser.add_argument("--out", required=True, type=Path, help="run folder")
     parser.add_argument("--preset", choices=sorted(PRESETS), help="settings to start from (default: synth)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from latest.pt")
+    parser.add_argument("--init", type=Path, metavar="CHECKPOINT",
+                        help="fine-tune: start from this checkpoint's network, settings and classes "
+                             "(new optimiser and schedule; the preset gives the training settings)")
     parser.add_argument("--split", help="training split (default: trainval for vmrd, iw-0-train otherwise)")
     parser.add_argument("--val-split", help="validation split (default: no validation)")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device (default: cpu)")
@@ -78,8 +82,8 @@ def run(args: argparse.Namespace) -> int:
     from roigd.train.session import TrainRequest, run_training
 
     model_changes, train_changes = _changes(args)
-    request = TrainRequest(data=args.data, fmt=args.format, out=args.out, model_kind=args.model,
-                           preset=args.preset, resume=args.resume, split=args.split, val_split=args.val_split,
+    request = TrainRequest(data=tuple(args.data), fmt=args.format, out=args.out, model_kind=args.model,
+                           preset=args.preset, resume=args.resume, init=args.init, split=args.split, val_split=args.val_split,
                            device=args.device, model_changes=model_changes, train_changes=train_changes)
     result = run_training(request)
     if not context_from_env().is_main:

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 from roigd.data.base import GraspDataset
+from roigd.data.concat import ConcatGraspDataset
 from roigd.data.cornell import CornellDataset
 from roigd.data.jacquard import JacquardDataset
 from roigd.data.vmrd import VMRDDataset
-from roigd.errors import DataError
+from roigd.errors import DataError, UsageError
 
 FORMATS: dict[str, type[GraspDataset]] = {
     "cornell": CornellDataset,
@@ -46,3 +48,15 @@ def open_dataset(root: str | Path, fmt: str, split: str | None = None, **kwargs)
         where = "" if split is None else f" in split {split!r}"
         raise DataError(root, f"no images{where} in this {fmt} data set")
     return dataset
+
+
+def open_datasets(roots: Sequence[str | Path], fmt: str, split: str | None = None, **kwargs) -> GraspDataset:
+    """One data set from one folder or several (see :func:`open_dataset`).
+
+    Several folders are joined by :class:`roigd.data.concat.ConcatGraspDataset`
+    (ids ``<folder name>/<id>``); each must hold ``split``.
+    """
+    parts = [open_dataset(root, fmt, split=split, **kwargs) for root in roots]
+    if not parts:
+        raise UsageError("no data set folder given")
+    return parts[0] if len(parts) == 1 else ConcatGraspDataset(parts)

@@ -26,12 +26,13 @@ from roigd.train.checkpoint import Checkpoint, load_checkpoint, model_from_check
 GRASP_TRAINING_FIELDS = ("grasp_positive_angle", "grasp_hard_negative_ratio", "grasp_ignore_near",
                          "grasp_positive_iou", "grasp_loss_weight", "grasp_reg_weight")
 
-_PARTS = {"detector": ("faster-rcnn", "detector."), "grasper": ("fcgn", "grasper.")}
+#: The parts of a cascade: network kind and state-dict key prefix.
+PARTS = {"detector": ("faster-rcnn", "detector."), "grasper": ("fcgn", "grasper.")}
 
 
-def _part_state(checkpoint: Checkpoint, part: str, path: Path) -> dict:
+def part_state(checkpoint: Checkpoint, part: str, path: Path) -> dict:
     """The state dict of ``part`` ("detector" / "grasper") from a single-part or cascade checkpoint."""
-    kind, prefix = _PARTS[part]
+    kind, prefix = PARTS[part]
     if checkpoint.model_kind == kind:
         return dict(checkpoint.model)
     if checkpoint.model_kind == "cascade":
@@ -65,8 +66,8 @@ def combine_cascade(detector_path: str | Path, grasper_path: str | Path, target:
     """
     detector_path, grasper_path = Path(detector_path), Path(grasper_path)
     det, grasp = load_checkpoint(detector_path), load_checkpoint(grasper_path)
-    state = {**{f"detector.{k}": v for k, v in _part_state(det, "detector", detector_path).items()},
-             **{f"grasper.{k}": v for k, v in _part_state(grasp, "grasper", grasper_path).items()}}
+    state = {**{f"detector.{k}": v for k, v in part_state(det, "detector", detector_path).items()},
+             **{f"grasper.{k}": v for k, v in part_state(grasp, "grasper", grasper_path).items()}}
     config = _merged_config(det.model_config, grasp.model_config, grasper_path)
     if grasp_thresh is not None:
         if not 0.0 <= float(grasp_thresh) < 1.0:

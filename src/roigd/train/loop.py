@@ -32,6 +32,7 @@ from roigd.model.factory import build_model
 from roigd.train.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from roigd.train.distributed import (DistContext, StepBatchSampler, barrier, mean_over_processes, step_seed,
                                      step_slots)
+from roigd.train.finetune import load_init
 from roigd.train.history import TrainingLog, loss_column
 from roigd.train.run_dir import RunPaths, RunSpec, prepare_run_dir
 from roigd.train.schedule import LRFactor
@@ -189,8 +190,12 @@ class _Run:
         self.model, self.optimizer = _build(spec, self.device)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, LRFactor.from_config(cfg, total))
         resuming = options.resume and paths.latest.is_file()
-        self.state = _restore(paths, self.model, self.optimizer, self.scheduler, self.device) if resuming \
-            else _State()
+        if resuming:
+            self.state = _restore(paths, self.model, self.optimizer, self.scheduler, self.device)
+        else:
+            self.state = _State()
+            if spec.init is not None:
+                load_init(spec.init, spec.model_kind, self.model, self.device)
         self.log = TrainingLog.resume(paths.log, paths.curves, self.state.step) if ctx.is_main else None
         self.trained = DistributedDataParallel(self.model, find_unused_parameters=True) if ctx.enabled \
             else self.model

@@ -35,8 +35,11 @@ class RunSpec:
     """What a run trains and on what.
 
     model_kind: ``roigd``, ``fcgn``, ``faster-rcnn`` or ``cascade``.
-    data: plain description of the data (``format``, ``root``, ``split``,
-        ``val_split``); ``root`` may change between a run and its resume.
+    data: plain description of the data (``format``, ``root``: one folder or
+        a list, ``split``, ``val_split``); ``root`` may change between a run
+        and its resume.
+    init: checkpoint whose network weights the run started from (fine-tuning),
+        or None for weights from the seed (and the backbone's ``weights``).
     """
 
     model_kind: str
@@ -44,17 +47,19 @@ class RunSpec:
     train_config: TrainConfig
     label_map: LabelMap
     data: dict[str, Any]
+    init: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {"model_kind": self.model_kind, "model_config": self.model_config.to_dict(),
                 "train_config": self.train_config.to_dict(), "label_map": self.label_map.to_dict(),
-                "data": dict(self.data)}
+                "data": dict(self.data), "init": self.init}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "RunSpec":
         return cls(model_kind=data["model_kind"], model_config=ModelConfig.from_dict(data["model_config"]),
                    train_config=TrainConfig.from_dict(data["train_config"]),
-                   label_map=LabelMap.from_dict(data["label_map"]), data=dict(data["data"]))
+                   label_map=LabelMap.from_dict(data["label_map"]), data=dict(data["data"]),
+                   init=data.get("init"))
 
 
 @dataclass(frozen=True)

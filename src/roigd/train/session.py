@@ -7,16 +7,18 @@ ones a resume allows (see :data:`roigd.train.run_dir.RESUMABLE_CHANGES`).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from roigd.data.base import GraspDataset
-from roigd.data.registry import open_dataset
+from roigd.data.registry import open_datasets
 from roigd.data.torch_dataset import LabelMap
 from roigd.errors import UsageError
 from roigd.model.factory import MODEL_KINDS
 from roigd.train.distributed import init_distributed, shutdown
+from roigd.train.finetune import init_spec_parts
 from roigd.train.loop import TrainOptions, TrainResult, train
 from roigd.train.presets import get_preset
 from roigd.train.run_dir import RunPaths, RunSpec, read_spec
@@ -29,20 +31,26 @@ DEFAULT_TRAIN_SPLIT = {"vmrd": "trainval", "cornell": "iw-0-train", "jacquard": 
 class TrainRequest:
     """What to train, where, and with which changes to the preset.
 
-    data, fmt: the data set folder and its format. out: the run folder.
-    model_kind: network (None: ``roigd`` for a new run, the stored one on resume).
-    preset: preset name (None: ``synth``); ignored on resume.
+    data, fmt: the data set folder (or folders, joined) and their format.
+    out: the run folder.
+    model_kind: network (None: ``roigd`` for a new run, the stored one on resume,
+        the checkpoint's with ``init``).
+    preset: preset name (None: ``synth``); ignored on resume. With ``init``
+        only its training settings are used.
+    init: a checkpoint to fine-tune: the new run starts from its network
+        weights, model settings and classes (a new optimiser and schedule).
     split / val_split: training and validation split names (None: the
         format's default training split / no validation).
     model_changes / train_changes: ModelConfig / TrainConfig fields to set.
     """
 
-    data: Path
+    data: Path | Sequence[Path]
     fmt: str
     out: Path
     model_kind: str | None = None
     preset: str | None = None
     resume: bool = False
+    init: Path | None = None
     split: str | None = None
     val_split: str | None = None
     device: str = "cpu"
@@ -52,24 +60,40 @@ class TrainRequest:
     progress: bool = True
 
 
+def data_roots(request: TrainRequest) -> list[Path]:
+    """The request's data folders as a list (one or more)."""
+    return [Path(request.data)] if isinstance(request.data, (str, Path)) else [Path(p) for p in request.data]
+
+
+def _root_entry(request: TrainRequest) -> str | list[str]:
+    roots = [str(root) for root in data_roots(request)]
+    return roots[0] if len(roots) == 1 else roots
+
+
 def _new_spec(request: TrainRequest, train_data: GraspDataset, split: str) -> RunSpec:
     preset = get_preset(request.preset or "synth")
-    kind = request.model_kind or "roigd"
+    train_config = preset.train.replace(**request.train_changes)
+    if request.init is not None:
+        kind, model_config, label_map = init_spec_parts(Path(request.init), request.model_kind,
+                                                        request.model_changes, train_data,
+                                                        train_config.agnostic_labels)
+    else:
+        kind = request.model_kind or "roigd"
+        model_config = preset.model.replace(**request.model_changes)
+        label_map = LabelMap.from_dataset(train_data, agnostic=train_config.agnostic_labels)
     if kind not in MODEL_KINDS:
         raise UsageError(f"unknown model {kind!r}; choose one of {', '.join(MODEL_KINDS)}")
-    model_config = preset.model.replace(**request.model_changes)
-    train_config = preset.train.replace(**request.train_changes)
-    label_map = LabelMap.from_dataset(train_data, agnostic=train_config.agnostic_labels)
-    data = {"format": request.fmt, "root": str(request.data), "split": split, "val_split": request.val_split}
-    return RunSpec(kind, model_config, train_config, label_map, data)
+    data = {"format": request.fmt, "root": _root_entry(request), "split": split, "val_split": request.val_split}
+    init = str(request.init) if request.init is not None else None
+    return RunSpec(kind, model_config, train_config, label_map, data, init=init)
 
 
 def _resumed_spec(request: TrainRequest, stored: RunSpec, split: str) -> RunSpec:
     kind = request.model_kind or stored.model_kind
-    data = {"format": request.fmt, "root": str(request.data), "split": split,
+    data = {"format": request.fmt, "root": _root_entry(request), "split": split,
             "val_split": request.val_split if request.val_split is not None else stored.data.get("val_split")}
     return RunSpec(kind, stored.model_config.replace(**request.model_changes),
-                   stored.train_config.replace(**request.train_changes), stored.label_map, data)
+                   stored.train_config.replace(**request.train_changes), stored.label_map, data, init=stored.init)
 
 
 def make_spec(request: TrainRequest, paths: RunPaths) -> tuple[RunSpec, str]:
@@ -79,7 +103,7 @@ def make_spec(request: TrainRequest, paths: RunPaths) -> tuple[RunSpec, str]:
     split = request.split or default_split
     if stored is not None:
         return _resumed_spec(request, stored, split), split
-    train_data = open_dataset(request.data, request.fmt, split=split)
+    train_data = open_datasets(data_roots(request), request.fmt, split=split)
     return _new_spec(request, train_data, split), split
 
 
@@ -88,9 +112,9 @@ def run_training(request: TrainRequest) -> TrainResult:
     ctx = init_distributed(request.device)
     try:
         spec, split = make_spec(request, RunPaths(Path(request.out)))
-        train_data = open_dataset(request.data, request.fmt, split=split)
+        train_data = open_datasets(data_roots(request), request.fmt, split=split)
         val_split = spec.data.get("val_split")
-        val_data = open_dataset(request.data, request.fmt, split=val_split) if val_split else None
+        val_data = open_datasets(data_roots(request), request.fmt, split=val_split) if val_split else None
         options = TrainOptions(device=request.device, resume=request.resume, stop_after=request.stop_after,
                                progress=request.progress)
         return train(spec, train_data, val_data, request.out, options, ctx)

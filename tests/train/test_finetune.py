@@ -1,0 +1,126 @@
+"""Fine-tuning (``roigd train --init``) and training on several folders (``--data A --data B``)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from roigd.cli.main import main
+from roigd.data.concat import ConcatGraspDataset
+from roigd.data.registry import open_datasets
+from roigd.data.vmrd import VMRDDataset, write_image_sets, write_sample
+from roigd.errors import DataError, UsageError
+from roigd.records import Annotation, GraspObject, Sample
+from roigd.train.checkpoint import load_checkpoint
+
+from .conftest import HEIGHT, WIDTH, write_tiny_vmrd
+from .test_cli import TINY, _json_of, _train_args
+
+
+@pytest.fixture(scope="module")
+def source_run(tiny_vmrd, tmp_path_factory):
+    """A 2-step ROI-GD run to fine-tune from."""
+    out = tmp_path_factory.mktemp("finetune") / "source"
+    torch.set_num_threads(1)
+    assert main(_train_args(tiny_vmrd, out, 2)) == 0
+    return out
+
+
+def _finetune_args(data, out, init, steps=1, *extra):
+    return ["train", *sum((["--data", str(d)] for d in (data if isinstance(data, list) else [data])), []),
+            "--format", "vmrd", "--out", str(out), "--init", str(init), "--steps", str(steps), *TINY, *extra]
+
+
+def test_a_fine_tuning_run_starts_from_the_checkpoint_weights(source_run, tiny_vmrd, tmp_path):
+    out = tmp_path / "tuned"
+    assert main(_finetune_args(tiny_vmrd, out, source_run / "latest.pt", 1, "--lr", "1e-12")) == 0
+    before, after = load_checkpoint(source_run / "latest.pt"), load_checkpoint(out / "latest.pt")
+    assert after.step == 1 and after.model_kind == "roigd"
+    assert after.model_config == before.model_config and after.label_map == before.label_map
+    for key in before.model:
+        assert torch.allclose(before.model[key].double(), after.model[key].double(), atol=1e-6, rtol=0), key
+    spec = json.loads((out / "run.json").read_text())
+    assert spec["init"] == str(source_run / "latest.pt")
+
+
+def test_a_fine_tuning_run_learns_and_resumes_with_its_own_settings(source_run, tiny_vmrd, tmp_path, capsys):
+    out = tmp_path / "tuned"
+    assert main(_finetune_args(tiny_vmrd, out, source_run / "latest.pt", 1)) == 0
+    assert main(["train", "--data", str(tiny_vmrd), "--format", "vmrd", "--out", str(out), "--resume",
+                 "--steps", "2", "--json"]) == 0
+    assert _json_of(capsys)["step"] == 2
+    before, after = load_checkpoint(source_run / "latest.pt"), load_checkpoint(out / "latest.pt")
+    moved = max(float((before.model[k].double() - after.model[k].double()).abs().max()) for k in before.model)
+    assert moved > 1e-4
+    assert json.loads((out / "run.json").read_text())["init"] == str(source_run / "latest.pt")
+
+
+def _write_unknown_class(root) -> None:
+    image = np.full((HEIGHT, WIDTH, 3), 90, dtype=np.uint8)
+    obj = GraspObject(index=1, name="green", box=np.array([10.0, 10.0, 40.0, 30.0]))
+    ann = Annotation(image_id="0000", size=(HEIGHT, WIDTH), objects=(obj,),
+                     grasps=np.array([[25.0, 20.0, 26.0, 8.0, 0.0]]), grasp_owner=np.array([0]))
+    write_sample(root, Sample(annotation=ann, image=image))
+    write_image_sets(root, {"trainval": ["0000"], "test": ["0000"]})
+
+
+def test_fine_tuning_refuses_what_does_not_fit(source_run, tiny_vmrd, tmp_path, capsys):
+    init = source_run / "latest.pt"
+    assert main(_finetune_args(tiny_vmrd, tmp_path / "a", init, 1, "--model", "fcgn")) == 2
+    assert "holds a roigd network, not fcgn" in capsys.readouterr().err
+    _write_unknown_class(tmp_path / "green")
+    assert main(_finetune_args(tmp_path / "green", tmp_path / "b", init)) == 2
+    assert "does not know: green" in capsys.readouterr().err
+    assert main(_finetune_args(tiny_vmrd, tmp_path / "c", init, 1, "--backbone", "resnet34", "--weights", "none")) != 0
+    err = capsys.readouterr().err
+    assert str(init) in err and "do not fit this network" in err
+    assert main(_finetune_args(tiny_vmrd, tmp_path / "d", tmp_path / "missing.pt")) != 0
+    assert "no such checkpoint file" in capsys.readouterr().err
+
+
+def test_several_data_folders_are_read_as_one(tmp_path):
+    first = write_tiny_vmrd(tmp_path / "multi", n_train=3, n_test=1)
+    second = write_tiny_vmrd(tmp_path / "single", n_train=2, n_test=1, single=True)
+    joined = open_datasets([first, second], "vmrd", split="trainval")
+    assert isinstance(joined, ConcatGraspDataset)
+    assert joined.ids == ["multi/0000", "multi/0001", "multi/0002", "single/0000", "single/0001"]
+    own = VMRDDataset(second, split="trainval").load_sample("0001")
+    sample = joined.load_sample("single/0001")
+    assert sample.annotation.image_id == "single/0001"
+    assert np.array_equal(sample.image, own.image)
+    assert np.array_equal(sample.annotation.grasps, own.annotation.grasps)
+    assert joined.load_annotation("multi/0002").image_id == "multi/0002"
+    assert open_datasets([first, second], "vmrd", split="test").ids == ["multi/0003", "single/0002"]
+    assert joined.subset(["single/0000"]).load_annotation("single/0000").image_id == "single/0000"
+    assert open_datasets([first], "vmrd").ids == VMRDDataset(first).ids
+    with pytest.raises(DataError, match="no image 'other/0000'"):
+        joined.load_annotation("other/0000")
+    with pytest.raises(UsageError, match="both called 'multi'"):
+        ConcatGraspDataset([VMRDDataset(first), VMRDDataset(first)])
+
+
+def test_training_on_two_folders_from_the_command_line(tmp_path, capsys):
+    first = write_tiny_vmrd(tmp_path / "multi", n_train=3, n_test=1)
+    second = write_tiny_vmrd(tmp_path / "single", n_train=2, n_test=1, single=True)
+    out = tmp_path / "run"
+    assert main(["train", "--data", str(first), "--data", str(second), "--format", "vmrd", "--out", str(out),
+                 "--steps", "2", "--val-split", "test", "--val-every", "2", *TINY, "--json"]) == 0
+    summary = _json_of(capsys)
+    assert summary["step"] == 2 and "val_loss" in summary["validation"]
+    assert json.loads((out / "run.json").read_text())["data"]["root"] == [str(first), str(second)]
+
+
+def test_a_detector_run_may_start_from_a_cascade_detector(tiny_vmrd, tmp_path):
+    cascade = tmp_path / "cascade"
+    assert main(["train", "--data", str(tiny_vmrd), "--format", "vmrd", "--model", "cascade", "--out", str(cascade),
+                 "--steps", "1", *TINY]) == 0
+    out = tmp_path / "detector"
+    assert main(_finetune_args(tiny_vmrd, out, cascade / "latest.pt", 1, "--model", "faster-rcnn",
+                               "--lr", "1e-12")) == 0
+    source, tuned = load_checkpoint(cascade / "latest.pt"), load_checkpoint(out / "latest.pt")
+    assert tuned.model_kind == "faster-rcnn"
+    for key, value in tuned.model.items():
+        assert torch.allclose(value.double(), source.model[f"detector.{key}"].double(), atol=1e-6, rtol=0), key
