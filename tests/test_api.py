@@ -124,6 +124,17 @@ def test_grasp_for_follows_the_paper():
         result.grasp_for("cup")
 
 
+def test_grasp_for_by_score_takes_the_best_scored_grasp_above_the_threshold():
+    mug = _obj("mug", 0.9, [0, 0, 100, 100], [[10, 10, 20, 10, 0], [50, 50, 20, 10, 10], [52, 52, 20, 10, 0]],
+               [0.6, 0.4, 0.95])
+    result = DetectionResult(objects=[mug], image=np.zeros((100, 100, 3), np.uint8), depth=None, class_names=NAMES)
+    np.testing.assert_allclose(result.grasp_for("mug", rule="score").grasp, [52, 52, 20, 10, 0])
+    np.testing.assert_allclose(result.grasp_for("mug", min_score=0.96, fallback=True, rule="score").grasp,
+                               [10, 10, 20, 10, 0])  # fallback: the first (best-ranked) grasp, as with "centre"
+    with pytest.raises(UsageError, match="unknown grasp rule 'nearest'"):
+        result.grasp_for("mug", rule="nearest")
+
+
 def test_detector_is_exported_at_the_top_level() -> None:
     import roigd
 

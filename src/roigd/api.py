@@ -39,6 +39,10 @@ from roigd.train.evaluate import resolve_checkpoint, to_image_predictions
 GRASP_SCORE_THRESHOLD = 0.5
 """The paper's grasp-score threshold for choosing a grasp (Zhang et al. 2019, Sec. IV)."""
 
+GRASP_RULES = ("centre", "score")
+"""How :meth:`DetectionResult.grasp_for` picks among the grasps above the threshold:
+``centre`` (the paper's: closest to the object's box centre) or ``score`` (the best-scored)."""
+
 ImageInput = np.ndarray | Image.Image | str | Path
 
 
@@ -96,12 +100,14 @@ class DetectionResult:
     class_names: tuple[str, ...]
 
     def grasp_for(self, name: str, min_score: float = GRASP_SCORE_THRESHOLD,
-                  fallback: bool = False) -> GraspChoice | None:
+                  fallback: bool = False, rule: str = "centre") -> GraspChoice | None:
         """The grasp to execute on the object of class ``name``, chosen as the paper does.
 
         Of the best-scored object of that class, among its grasps with score
         > ``min_score``, the one whose centre is closest to the object's box
-        centre. Returns None when no object of that class was detected or it
+        centre (``rule="centre"``, the paper's), or the best-scored one
+        (``rule="score"``: the box centre of a long object such as a knife
+        can lie where it cannot be held). Returns None when no object of that class was detected or it
         has no grasp above ``min_score`` (normal outcomes for a robot, which
         then looks again); raises UsageError for a class the model does not know.
 
@@ -113,6 +119,8 @@ class DetectionResult:
         """
         if name not in self.class_names:
             raise UsageError(f"unknown class {name!r}; this model knows: {', '.join(self.class_names)}")
+        if rule not in GRASP_RULES:
+            raise UsageError(f"unknown grasp rule {rule!r}; choose one of {', '.join(GRASP_RULES)}")
         candidates = [o for o in self.objects if (o.name or AGNOSTIC_NAME) == name]
         if not candidates:
             return None
@@ -124,8 +132,10 @@ class DetectionResult:
             return GraspChoice(obj=obj, grasp=obj.grasps[0].copy(), score=float(obj.grasp_scores[0]),
                                above_threshold=False)
         grasps, scores = obj.grasps[keep], obj.grasp_scores[keep]
-        distance = np.hypot(grasps[:, 0] - obj.centre[0], grasps[:, 1] - obj.centre[1])
-        k = int(np.argmin(distance))
+        if rule == "score":
+            k = int(np.argmax(scores))
+        else:
+            k = int(np.argmin(np.hypot(grasps[:, 0] - obj.centre[0], grasps[:, 1] - obj.centre[1])))
         return GraspChoice(obj=obj, grasp=grasps[k].copy(), score=float(scores[k]))
 
     def draw(self, grasps_per_object: int = 1, min_score: float = 0.0) -> Image.Image:

@@ -68,9 +68,28 @@ def test_untrained_network_run_and_cli(tiny_checkpoint, tmp_path, capsys):
     assert strict["outcomes"] == {"no grasp chosen": 2} and strict["below_threshold"] == 0
 
 
+def test_the_opening_margin_widens_the_executed_opening(monkeypatch):
+    from roigd.synth import gripper
+
+    widths = []
+    execute = gripper.Gripper.execute
+
+    def recording(self, matrix, width, owner, others):
+        widths.append(width)
+        return execute(self, matrix, width, owner, others)
+
+    monkeypatch.setattr(gripper.Gripper, "execute", recording)
+    for margin in (0.0, 0.01):
+        sim_grasp(SimGraspConfig(scenes="single", trials=1, width=160, height=120, oracle=True, pictures=0,
+                                 opening_margin=margin), progress=False)
+    assert widths[1] - widths[0] == pytest.approx(0.01)
+
+
 def test_bad_arguments(tmp_path, capsys):
     assert main(["sim-grasp", "--oracle", "--trials", "0"]) == 2
     assert "--trials" in capsys.readouterr().err
+    assert main(["sim-grasp", "--oracle", "--opening-margin", "-0.01"]) == 2
+    assert "--opening-margin" in capsys.readouterr().err
     names = LabelMap(("ball", "mug"))
     config = ModelConfig(backbone="resnet18", weights=None, norm_layer="gn", min_size=64, max_size=96,
                          object_head="light", light_channels=16, light_representation=32)

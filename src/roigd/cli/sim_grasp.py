@@ -27,6 +27,11 @@ def register(subparsers) -> None:
     parser.add_argument("--no-fallback", action="store_true",
                         help="when no grasp of the target passes --min-score, count 'no grasp chosen' instead of "
                              "executing its best-scored grasp")
+    parser.add_argument("--rule", choices=("centre", "score"), default="centre",
+                        help="which grasp above --min-score: closest to the object's centre (the paper's) or "
+                             "the best-scored (centre)")
+    parser.add_argument("--opening-margin", type=float, default=0.01, metavar="M",
+                        help="metres added to the predicted opening before the approach (0.01)")
     parser.add_argument("--size", default="640x480", metavar="WxH", help="rendered image size (640x480)")
     parser.add_argument("--picture", type=Path, metavar="FILE.png", help="write a picture of the first trials")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device of the network (cpu)")
@@ -43,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     width, height = parse_size(args.size)
     config = SimGraspConfig(scenes=args.scenes, trials=args.trials, seed=args.seed, width=width, height=height,
                             oracle=args.oracle, pictures=6 if args.picture else 0, min_score=args.min_score,
-                            fallback=not args.no_fallback)
+                            fallback=not args.no_fallback, rule=args.rule, opening_margin=args.opening_margin)
     config.validate()
     detector = None if args.oracle else Detector.load(args.checkpoint, device=args.device)
     result = sim_grasp(config, detector)

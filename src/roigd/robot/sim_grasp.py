@@ -14,8 +14,9 @@ Each trial, in a fresh pybullet world (:mod:`roigd.robot.sim_scene`):
    lies on the target's visible mask;
 4. turn it into a 3-D pose from the depth image and the camera
    (:func:`roigd.robot.pose.camera_grasp_pose`, top-down approach in the
-   world frame), execute it with the simulated gripper (approach, close,
-   lift 15 cm); *grasp success*: the target rose at least 10 cm, is held
+   world frame), execute it with the simulated gripper (open to the
+   predicted width plus ``opening_margin``, approach, close, lift 15 cm);
+   *grasp success*: the target rose at least 10 cm, is held
    between the fingers, and no other object rose more than 3 cm.
 
 Trial ``t`` draws everything from ``SeedSequence([seed, kind, t, attempt])``:
@@ -34,7 +35,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from roigd.api import DetectedObject, DetectionResult, Detector, GraspChoice
+from roigd.api import GRASP_RULES, DetectedObject, DetectionResult, Detector, GraspChoice
 from roigd.errors import DataError, UsageError
 from roigd.robot.pose import Intrinsics, camera_grasp_pose
 from roigd.robot.sim_scene import SCENE_KINDS, TrialScene, build_trial_scene
@@ -46,6 +47,9 @@ from roigd.viz import DrawnObject, draw_objects
 
 MAX_ATTEMPTS = 20
 """Scenes drawn per trial before giving up on finding a graspable target."""
+
+DEFAULT_OPENING_MARGIN = 0.01
+"""Metres the gripper opens beyond the predicted grasp width before it approaches."""
 
 TOUCHING_ATTEMPTS = 10
 """In ``multi`` runs, the first attempts of a trial require a target that touches another object."""
@@ -62,6 +66,13 @@ class SimGraspConfig:
     fallback: when no grasp of the target passes ``min_score``, execute its
         best-scored grasp (``grasp_for(..., fallback=True)``) instead of
         counting "no grasp chosen"; trials that did are marked.
+    rule: how the grasp is chosen among those above ``min_score`` (see
+        :data:`roigd.api.GRASP_RULES`; ``centre`` is the paper's).
+    opening_margin: metres added to the predicted opening before the
+        approach (capped at the gripper's ``max_opening``): a predicted width
+        a little narrower than the object would put a finger on top of it.
+        The default, 1 cm, was chosen on trials of seed 100, never on the
+        reported seed 0 (see the README).
     pictures: trials drawn in the picture (the first ones).
     labels: grasp labelling and the gripper (its ``gripper`` is the one executed).
     """
@@ -74,6 +85,8 @@ class SimGraspConfig:
     oracle: bool = False
     min_score: float = 0.5
     fallback: bool = True
+    rule: str = "centre"
+    opening_margin: float = DEFAULT_OPENING_MARGIN
     pictures: int = 6
     labels: LabelConfig = field(default_factory=LabelConfig)
 
@@ -82,6 +95,10 @@ class SimGraspConfig:
             raise UsageError(f"--scenes must be one of {', '.join(SCENE_KINDS)}, got {self.scenes!r}")
         if self.trials < 1:
             raise UsageError(f"--trials must be at least 1, got {self.trials}")
+        if self.rule not in GRASP_RULES:
+            raise UsageError(f"--rule must be one of {', '.join(GRASP_RULES)}, got {self.rule!r}")
+        if not 0.0 <= self.opening_margin <= 0.1:
+            raise UsageError(f"--opening-margin must be in [0, 0.1] metres, got {self.opening_margin}")
         if not (32 <= self.width <= 4096 and 32 <= self.height <= 4096):
             raise UsageError(f"image size {self.width}x{self.height} out of range (32..4096 pixels a side)")
 
@@ -127,7 +144,8 @@ class SimGraspReport:
             "seed": self.config.seed, "size": [self.config.width, self.config.height],
             **_summary(self.trials),
             "outcomes": dict(sorted(Counter(t.reason for t in self.trials).items())),
-            "min_score": self.config.min_score,
+            "min_score": self.config.min_score, "rule": self.config.rule,
+            "opening_margin": self.config.opening_margin,
             "below_threshold": sum(t.grasp is not None and not t.above_threshold for t in self.trials),
             "by_class": {name: _summary(rows) for name, rows in sorted(by_class.items())},
             "trial_list": [asdict(t) for t in self.trials],
@@ -184,7 +202,7 @@ def _execute(client: int, trial: TrialScene, grasp: np.ndarray, config: SimGrasp
     except DataError:
         return "no depth", 0.0, False
     gripper = Gripper.create(client, config.labels.gripper)
-    outcome = gripper.execute(pose.matrix, pose.width, trial.target_body, list(trial.other_bodies))
+    outcome = gripper.execute(pose.matrix, pose.width + config.opening_margin, trial.target_body, list(trial.other_bodies))
     return _reason(outcome), outcome.owner_rise, outcome.success
 
 
@@ -205,7 +223,7 @@ def run_trial(client: int, index: int, config: SimGraspConfig, detector: Detecto
         result = oracle_result(trial)
     else:
         result = detector(trial.rendering.rgb, depth=trial.rendering.depth)
-    choice = result.grasp_for(trial.target_name, config.min_score, fallback=config.fallback)
+    choice = result.grasp_for(trial.target_name, config.min_score, fallback=config.fallback, rule=config.rule)
     if choice is None:
         reason, rise, success = "no grasp chosen", 0.0, False
     else:
