@@ -140,6 +140,9 @@ def test_baselines_train_and_load(tiny_train, tiny_test, tmp_path, kind):
     train(spec, tiny_train, tiny_test, tmp_path / kind, QUIET)
     loaded = load_model(tmp_path / kind / "latest.pt")
     assert loaded.kind == kind
+    # a detector without grasps is kept by its object mAP, not by its (always zero) mAP with grasp
+    best = load_checkpoint(tmp_path / kind / "best.pt").metrics["best_name"]
+    assert best == {"fcgn": "val_grasp_accuracy", "faster-rcnn": "val_map_object", "cascade": "val_map_grasp"}[kind]
 
 
 def test_a_resume_may_lengthen_the_run(tiny_train, tmp_path):

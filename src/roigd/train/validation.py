@@ -25,6 +25,10 @@ from roigd.train.run_dir import RunSpec
 
 _VAL_SEED = 20190831
 _HEADLINES = ("val_map_grasp", "val_grasp_accuracy")
+"""The values that pick the best checkpoint, first present first."""
+
+_DETECTOR_HEADLINES = ("val_map_object",)
+"""The same for ``faster-rcnn``, which predicts no grasps (its grasp values are always 0)."""
 
 
 def _check_classes(dataset: GraspDataset, spec: RunSpec) -> None:
@@ -51,6 +55,7 @@ class Validator:
         self.batch_size = cfg.micro_batch or cfg.batch_size
         self.device = device
         self.scoring = cfg.val_score
+        self.headlines = _DETECTOR_HEADLINES if spec.model_kind == "faster-rcnn" else _HEADLINES
 
     @torch.no_grad()
     def losses(self, model: nn.Module) -> dict[str, float]:
@@ -95,10 +100,10 @@ class Validator:
                 note(f"validation scoring turned off: {exc}")
         return values
 
-    @staticmethod
-    def headline(values: dict[str, float]) -> tuple[str, float | None]:
-        """The value that picks the best checkpoint (higher is better)."""
-        for name in _HEADLINES:
+    def headline(self, values: dict[str, float]) -> tuple[str, float | None]:
+        """The value that picks the best checkpoint (higher is better): mAP with grasp (grasp
+        accuracy for single-object data), object mAP for a ``faster-rcnn``, else minus the loss."""
+        for name in self.headlines:
             if name in values and values[name] == values[name]:
                 return name, values[name]
         if "val_loss" in values:
