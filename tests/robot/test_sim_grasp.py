@@ -90,6 +90,8 @@ def test_bad_arguments(tmp_path, capsys):
     assert "--trials" in capsys.readouterr().err
     assert main(["sim-grasp", "--oracle", "--opening-margin", "-0.01"]) == 2
     assert "--opening-margin" in capsys.readouterr().err
+    assert main(["sim-grasp", "--oracle", "--min-height", "-1"]) == 2
+    assert "--min-height" in capsys.readouterr().err
     names = LabelMap(("ball", "mug"))
     config = ModelConfig(backbone="resnet18", weights=None, norm_layer="gn", min_size=64, max_size=96,
                          object_head="light", light_channels=16, light_representation=32)
@@ -98,3 +100,33 @@ def test_bad_arguments(tmp_path, capsys):
                                      step=0, model=build_model("roigd", 2, config).state_dict()))
     with pytest.raises(UsageError, match="does not know the synthetic classes"):
         sim_grasp(SimGraspConfig(trials=1), Detector.load(path), progress=False)
+
+
+def test_grasps_on_parts_lower_than_the_fingers_reach_are_dropped():
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from roigd.api import DetectedObject, DetectionResult
+    from roigd.robot.sim_grasp import drop_low_grasps
+
+    # a camera 1 m above the floor looking straight down: world z = 1 - depth
+    K = np.array([[100.0, 0, 50], [0, 100.0, 40], [0, 0, 1]])
+    cam_to_world = np.array([[1.0, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 1], [0, 0, 0, 1]])
+    depth = np.full((80, 100), 1.0, np.float32)
+    depth[:, :30] = 0.997   # a 3 mm blade
+    depth[:, 30:60] = 0.985  # a 15 mm handle
+    depth[:, 90:] = np.nan   # no depth
+    knife = DetectedObject("knife", 0.9, np.array([0, 0, 60, 80.0]),
+                           np.array([[10, 40, 20, 8, 0], [45, 40, 20, 8, 0], [95, 40, 20, 8, 0.0]]),
+                           np.array([0.9, 0.8, 0.7]))
+    blade_only = DetectedObject("pen", 0.8, np.array([0, 0, 30, 80.0]), np.array([[5, 10, 20, 8, 0.0]]),
+                                np.array([0.9]))
+    result = DetectionResult([knife, blade_only], np.zeros((80, 100, 3), np.uint8), depth, ("knife", "pen"))
+    trial = SimpleNamespace(scene=SimpleNamespace(camera=SimpleNamespace(K=K, cam_to_world=cam_to_world)),
+                            rendering=SimpleNamespace(depth=depth))
+    kept = drop_low_grasps(result, trial, min_height=0.006, floor_z=0.0)
+    np.testing.assert_allclose(kept.objects[0].grasps[:, 0], [45, 95])  # the blade's grasp goes; no depth stays
+    np.testing.assert_allclose(kept.objects[0].grasp_scores, [0.8, 0.7])
+    assert kept.objects[1] is blade_only  # nothing higher to choose: all kept
+    assert drop_low_grasps(result, trial, min_height=0.002, floor_z=0.0).objects[0] is knife

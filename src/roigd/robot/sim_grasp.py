@@ -10,7 +10,8 @@ Each trial, in a fresh pybullet world (:mod:`roigd.robot.sim_scene`):
    :class:`roigd.api.Detector`, or with ``oracle`` the labelled ground-truth
    grasps, all with score 1, to validate the experiment itself);
 3. choose the grasp with :meth:`roigd.api.DetectionResult.grasp_for` (the
-   paper's rule); *prediction success*: a grasp was chosen and its centre
+   paper's rule) among those whose centre lies ``min_height`` or more above
+   the floor (:func:`drop_low_grasps`); *prediction success*: a grasp was chosen and its centre
    lies on the target's visible mask;
 4. turn it into a 3-D pose from the depth image and the camera
    (:func:`roigd.robot.pose.camera_grasp_pose`, top-down approach in the
@@ -29,7 +30,7 @@ import shutil
 import sys
 import tempfile
 from collections import Counter, defaultdict
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +40,7 @@ from roigd.api import GRASP_RULES, DetectedObject, DetectionResult, Detector, Gr
 from roigd.errors import DataError, UsageError
 from roigd.robot.pose import Intrinsics, camera_grasp_pose
 from roigd.robot.sim_scene import SCENE_KINDS, TrialScene, build_trial_scene
+from roigd.synth.camera import pixels_to_world
 from roigd.synth.gripper import Gripper, GraspOutcome
 from roigd.synth.grasps import LabelConfig
 from roigd.synth.objects import CATEGORIES
@@ -50,6 +52,10 @@ MAX_ATTEMPTS = 20
 
 DEFAULT_OPENING_MARGIN = 0.01
 """Metres the gripper opens beyond the predicted grasp width before it approaches."""
+
+DEFAULT_MIN_HEIGHT = 0.006
+"""Metres above the floor a grasp's centre must lie: the fingers stop 2 mm above it
+(``GripperConfig.floor_clearance``) and need a few millimetres of the object between them."""
 
 TOUCHING_ATTEMPTS = 10
 """In ``multi`` runs, the first attempts of a trial require a target that touches another object."""
@@ -73,6 +79,11 @@ class SimGraspConfig:
         a little narrower than the object would put a finger on top of it.
         The default, 1 cm, was chosen on trials of seed 100, never on the
         reported seed 0 (see the README).
+    min_height: grasps whose centre pixel lies less than this many metres
+        above the floor are not chosen (see :func:`drop_low_grasps`); 0 keeps
+        all. The default, 6 mm, follows from the gripper; on seed 100 it
+        kept every knife (single-object success 93.8 -> 96.3%) and changed no
+        multi-object trial.
     pictures: trials drawn in the picture (the first ones).
     labels: grasp labelling and the gripper (its ``gripper`` is the one executed).
     """
@@ -87,6 +98,7 @@ class SimGraspConfig:
     fallback: bool = True
     rule: str = "centre"
     opening_margin: float = DEFAULT_OPENING_MARGIN
+    min_height: float = DEFAULT_MIN_HEIGHT
     pictures: int = 6
     labels: LabelConfig = field(default_factory=LabelConfig)
 
@@ -99,6 +111,8 @@ class SimGraspConfig:
             raise UsageError(f"--rule must be one of {', '.join(GRASP_RULES)}, got {self.rule!r}")
         if not 0.0 <= self.opening_margin <= 0.1:
             raise UsageError(f"--opening-margin must be in [0, 0.1] metres, got {self.opening_margin}")
+        if not 0.0 <= self.min_height <= 0.1:
+            raise UsageError(f"--min-height must be in [0, 0.1] metres, got {self.min_height}")
         if not (32 <= self.width <= 4096 and 32 <= self.height <= 4096):
             raise UsageError(f"image size {self.width}x{self.height} out of range (32..4096 pixels a side)")
 
@@ -145,7 +159,7 @@ class SimGraspReport:
             **_summary(self.trials),
             "outcomes": dict(sorted(Counter(t.reason for t in self.trials).items())),
             "min_score": self.config.min_score, "rule": self.config.rule,
-            "opening_margin": self.config.opening_margin,
+            "opening_margin": self.config.opening_margin, "min_height": self.config.min_height,
             "below_threshold": sum(t.grasp is not None and not t.above_threshold for t in self.trials),
             "by_class": {name: _summary(rows) for name, rows in sorted(by_class.items())},
             "trial_list": [asdict(t) for t in self.trials],
@@ -175,6 +189,29 @@ def oracle_result(trial: TrialScene) -> DetectionResult:
                for k, o in enumerate(sample.objects)]
     names = tuple(sorted({o.name for o in sample.objects}))
     return DetectionResult(objects=objects, image=sample.image, depth=sample.depth, class_names=names)
+
+
+def drop_low_grasps(result: DetectionResult, trial: TrialScene, min_height: float, floor_z: float) -> DetectionResult:
+    """``result`` without the grasps whose centre pixel's surface lies under ``floor_z + min_height`` (m).
+
+    The fingers stop a little above the floor, so a part lower than that (a
+    knife's 3 mm blade) slips from them however well the rectangle fits.
+    The height is read from the depth image at the grasp's centre (missing
+    depth keeps the grasp); an object whose grasps would all go keeps them all.
+    """
+    cam, depth = trial.scene.camera, trial.rendering.depth
+    objects = []
+    for obj in result.objects:
+        if obj.grasps.shape[0] == 0:
+            objects.append(obj)
+            continue
+        u = np.clip(np.round(obj.grasps[:, 0]).astype(int), 0, depth.shape[1] - 1)
+        v = np.clip(np.round(obj.grasps[:, 1]).astype(int), 0, depth.shape[0] - 1)
+        z = pixels_to_world(np.stack([u, v], 1).astype(float), depth[v, u], cam.K, cam.cam_to_world)[:, 2]
+        keep = ~(z < floor_z + min_height)
+        objects.append(obj if keep.all() or not keep.any() else
+                       replace(obj, grasps=obj.grasps[keep], grasp_scores=obj.grasp_scores[keep]))
+    return replace(result, objects=objects)
 
 
 def _on_target(choice: GraspChoice | None, trial: TrialScene) -> bool:
@@ -223,6 +260,8 @@ def run_trial(client: int, index: int, config: SimGraspConfig, detector: Detecto
         result = oracle_result(trial)
     else:
         result = detector(trial.rendering.rgb, depth=trial.rendering.depth)
+    if config.min_height > 0:
+        result = drop_low_grasps(result, trial, config.min_height, config.labels.gripper.floor_z)
     choice = result.grasp_for(trial.target_name, config.min_score, fallback=config.fallback, rule=config.rule)
     if choice is None:
         reason, rise, success = "no grasp chosen", 0.0, False
