@@ -124,3 +124,12 @@ def test_a_detector_run_may_start_from_a_cascade_detector(tiny_vmrd, tmp_path):
     assert tuned.model_kind == "faster-rcnn"
     for key, value in tuned.model.items():
         assert torch.allclose(value.double(), source.model[f"detector.{key}"].double(), atol=1e-6, rtol=0), key
+
+
+def test_the_validation_subset_draws_from_every_joined_folder():
+    from roigd.train.validation import spread_ids
+
+    ids = [f"multi/{i}" for i in range(6)] + [f"single/{i}" for i in range(6)]
+    assert spread_ids(ids, 4) == ["multi/0", "multi/3", "single/0", "single/3"]
+    assert spread_ids(ids, 12) == ids and spread_ids(ids, 50) == ids
+    assert spread_ids(ids, 1) == ["multi/0"]

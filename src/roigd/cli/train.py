@@ -47,7 +47,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, help="random seed")
     parser.add_argument("--workers", type=int, help="data-loading processes per training process")
     parser.add_argument("--val-every", type=int, help="validate every N steps (0: only at the end)")
-    parser.add_argument("--val-max-images", type=int, help="validate on at most this many images")
+    parser.add_argument("--val-max-images", type=int, help="validate on at most this many images (evenly spaced over the split)")
     parser.add_argument("--checkpoint-every", type=int, help="write latest.pt every N steps")
     parser.add_argument("--log-every", type=int, help="add a CSV row every N steps")
     parser.add_argument("--no-augment", action="store_true", help="no photometric, flip or rotation changes")

@@ -36,7 +36,7 @@ class TrainConfig:
     warmup_steps: linear warm-up from ``warmup_factor * lr``.
     clip_grad_norm: clip the global gradient norm to this (None: no clipping).
     val_every: validate every this many steps (0: never; also at the end).
-    val_max_images: validate on at most this many images (the first ones).
+    val_max_images: validate on at most this many images (evenly spaced over the split).
     val_score: also run the model in eval mode and score its predictions.
     checkpoint_every: write ``latest.pt`` every this many steps (and at the end).
     log_every: add a row to the CSV log every this many steps.

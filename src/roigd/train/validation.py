@@ -42,12 +42,20 @@ def _check_classes(dataset: GraspDataset, spec: RunSpec) -> None:
                                           "which the training split does not have")
 
 
+def spread_ids(ids: list[str], count: int) -> list[str]:
+    """``count`` of ``ids`` evenly spaced from the first (all of them if there are no more), so that
+    a validation subset of several joined folders draws from each in proportion."""
+    if count >= len(ids):
+        return list(ids)
+    return [ids[int(k * len(ids) / count)] for k in range(count)]
+
+
 class Validator:
-    """Validates a network on the first ``val_max_images`` images of ``dataset``."""
+    """Validates a network on ``val_max_images`` images of ``dataset``, evenly spaced (:func:`spread_ids`)."""
 
     def __init__(self, spec: RunSpec, dataset: GraspDataset, device: torch.device) -> None:
         cfg = spec.train_config
-        self.data = dataset.subset(dataset.ids[:cfg.val_max_images])
+        self.data = dataset.subset(spread_ids(dataset.ids, cfg.val_max_images))
         _check_classes(self.data, spec)
         mode = spec.model_config.input_mode
         self.loss_set = GraspTorchDataset(self.data, spec.label_map, mode)
