@@ -13,7 +13,7 @@ from roigd.data.torch_dataset import LabelMap
 from roigd.errors import UsageError
 from roigd.model.config import ModelConfig
 from roigd.model.factory import build_model
-from roigd.robot.sim_grasp import SimGraspConfig, sim_grasp
+from roigd.robot.sim_grasp import DEFAULT_MIN_HEIGHT, DEFAULT_OPENING_MARGIN, SimGraspConfig, sim_grasp
 from roigd.synth.objects import CATEGORIES
 from roigd.train.checkpoint import Checkpoint, save_checkpoint
 
@@ -53,6 +53,7 @@ def test_untrained_network_run_and_cli(tiny_checkpoint, tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out)
     _check_schema(summary, 2)
     assert summary["mode"] == "model" and (tmp_path / "trials.png").is_file()
+    assert summary["opening_margin"] == DEFAULT_OPENING_MARGIN and summary["min_height"] == DEFAULT_MIN_HEIGHT
     for trial in summary["trial_list"]:
         assert trial["predicted"] in (True, False) and (trial["grasp"] is None or len(trial["grasp"]) == 5)
     # an untrained model's grasp scores sit near 0.5 or below: with a threshold of 1 nothing passes, so

@@ -30,10 +30,11 @@ def register(subparsers) -> None:
     parser.add_argument("--rule", choices=("centre", "score"), default="centre",
                         help="which grasp above --min-score: closest to the object's centre (the paper's) or "
                              "the best-scored (centre)")
-    parser.add_argument("--opening-margin", type=float, default=0.01, metavar="M",
-                        help="metres added to the predicted opening before the approach (0.01)")
-    parser.add_argument("--min-height", type=float, default=0.006, metavar="M",
-                        help="skip grasps whose centre lies less than M metres above the floor (0.006; 0: keep all)")
+    parser.add_argument("--opening-margin", type=float, metavar="M",
+                        help="metres added to the predicted opening before the approach (default 0.01)")
+    parser.add_argument("--min-height", type=float, metavar="M",
+                        help="skip grasps whose centre lies less than M metres above the floor "
+                             "(default 0.006; 0: keep all)")
     parser.add_argument("--size", default="640x480", metavar="WxH", help="rendered image size (640x480)")
     parser.add_argument("--picture", type=Path, metavar="FILE.png", help="write a picture of the first trials")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device of the network (cpu)")
@@ -50,8 +51,8 @@ def run(args: argparse.Namespace) -> int:
     width, height = parse_size(args.size)
     config = SimGraspConfig(scenes=args.scenes, trials=args.trials, seed=args.seed, width=width, height=height,
                             oracle=args.oracle, pictures=6 if args.picture else 0, min_score=args.min_score,
-                            fallback=not args.no_fallback, rule=args.rule, opening_margin=args.opening_margin,
-                            min_height=args.min_height)
+                            fallback=not args.no_fallback, rule=args.rule, **_given(args, "opening_margin",
+                                                                                    "min_height"))
     config.validate()
     detector = None if args.oracle else Detector.load(args.checkpoint, device=args.device)
     result = sim_grasp(config, detector)
@@ -71,6 +72,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"grasps executed below the score threshold {summary['min_score']} (best-scored fallback): "
           f"{summary['below_threshold']}")
     return 0
+
+
+def _given(args: argparse.Namespace, *names: str) -> dict:
+    """The options among ``names`` given on the command line (the others keep SimGraspConfig's defaults)."""
+    return {name: getattr(args, name) for name in names if getattr(args, name) is not None}
 
 
 def _percent(share: float) -> str:

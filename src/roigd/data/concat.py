@@ -40,11 +40,6 @@ class ConcatGraspDataset(GraspDataset):
         ids = [f"{part.root.name}/{image_id}" for part in parts for image_id in part.ids]
         super().__init__(Path(parts[0].root).parent, ids)
 
-    @property
-    def parts(self) -> list[GraspDataset]:
-        """The joined data sets, in order."""
-        return list(self._parts.values())
-
     def _resolve(self, image_id: str) -> tuple[GraspDataset, str]:
         name, sep, local = image_id.partition("/")
         if not sep or name not in self._parts:
