@@ -13,7 +13,8 @@ from roigd.data.torch_dataset import LabelMap
 from roigd.errors import UsageError
 from roigd.model.config import ModelConfig
 from roigd.model.factory import build_model
-from roigd.robot.sim_grasp import DEFAULT_MIN_HEIGHT, DEFAULT_OPENING_MARGIN, SimGraspConfig, sim_grasp
+from roigd.robot.sim_grasp import (DEFAULT_MAX_BLOCKAGE, DEFAULT_MIN_HEIGHT, DEFAULT_OPENING_MARGIN, SimGraspConfig,
+                                   sim_grasp)
 from roigd.synth.objects import CATEGORIES
 from roigd.train.checkpoint import Checkpoint, save_checkpoint
 
@@ -54,6 +55,7 @@ def test_untrained_network_run_and_cli(tiny_checkpoint, tmp_path, capsys):
     _check_schema(summary, 2)
     assert summary["mode"] == "model" and (tmp_path / "trials.png").is_file()
     assert summary["opening_margin"] == DEFAULT_OPENING_MARGIN and summary["min_height"] == DEFAULT_MIN_HEIGHT
+    assert summary["max_blockage"] == DEFAULT_MAX_BLOCKAGE
     for trial in summary["trial_list"]:
         assert trial["predicted"] in (True, False) and (trial["grasp"] is None or len(trial["grasp"]) == 5)
     # an untrained model's grasp scores sit near 0.5 or below: with a threshold of 1 nothing passes, so
@@ -93,6 +95,10 @@ def test_bad_arguments(tmp_path, capsys):
     assert "--opening-margin" in capsys.readouterr().err
     assert main(["sim-grasp", "--oracle", "--min-height", "-1"]) == 2
     assert "--min-height" in capsys.readouterr().err
+    assert main(["sim-grasp", "--oracle", "--max-blockage", "0.5"]) == 2
+    assert "--max-blockage" in capsys.readouterr().err
+    assert main(["sim-grasp", "--oracle", "--max-blockage", "0.01", "--no-blockage-check"]) == 2
+    assert "exclude each other" in capsys.readouterr().err
     names = LabelMap(("ball", "mug"))
     config = ModelConfig(backbone="resnet18", weights=None, norm_layer="gn", min_size=64, max_size=96,
                          object_head="light", light_channels=16, light_representation=32)
@@ -131,3 +137,10 @@ def test_grasps_on_parts_lower_than_the_fingers_reach_are_dropped():
     np.testing.assert_allclose(kept.objects[0].grasp_scores, [0.8, 0.7])
     assert kept.objects[1] is blade_only  # nothing higher to choose: all kept
     assert drop_low_grasps(result, trial, min_height=0.002, floor_z=0.0).objects[0] is knife
+
+
+def test_the_blockage_check_can_be_turned_off(capsys):
+    assert main(["sim-grasp", "--oracle", "--trials", "1", "--size", "160x120", "--json", "--no-blockage-check"]) == 0
+    assert json.loads(capsys.readouterr().out)["max_blockage"] is None
+    assert main(["sim-grasp", "--oracle", "--trials", "1", "--size", "160x120", "--json", "--max-blockage", "0.01"]) == 0
+    assert json.loads(capsys.readouterr().out)["max_blockage"] == 0.01

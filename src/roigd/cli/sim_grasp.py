@@ -35,6 +35,10 @@ def register(subparsers) -> None:
     parser.add_argument("--min-height", type=float, metavar="M",
                         help="skip grasps whose centre lies less than M metres above the floor "
                              "(default 0.006; 0: keep all)")
+    parser.add_argument("--max-blockage", type=float, metavar="M",
+                        help="skip grasps where the depth image shows a surface more than M metres above a "
+                             "finger tip's target inside that finger's footprint (default 0.02)")
+    parser.add_argument("--no-blockage-check", action="store_true", help="do not check the fingers' footprints")
     parser.add_argument("--size", default="640x480", metavar="WxH", help="rendered image size (640x480)")
     parser.add_argument("--picture", type=Path, metavar="FILE.png", help="write a picture of the first trials")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device of the network (cpu)")
@@ -44,15 +48,20 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from roigd.api import Detector
+    from roigd.errors import UsageError
     from roigd.viz import save_png
     from roigd.cli.synth import parse_size
     from roigd.robot.sim_grasp import SimGraspConfig, sim_grasp
 
     width, height = parse_size(args.size)
+    if args.no_blockage_check and args.max_blockage is not None:
+        raise UsageError("--max-blockage and --no-blockage-check exclude each other")
+    given = _given(args, "opening_margin", "min_height", "max_blockage")
+    if args.no_blockage_check:
+        given["max_blockage"] = None
     config = SimGraspConfig(scenes=args.scenes, trials=args.trials, seed=args.seed, width=width, height=height,
                             oracle=args.oracle, pictures=6 if args.picture else 0, min_score=args.min_score,
-                            fallback=not args.no_fallback, rule=args.rule, **_given(args, "opening_margin",
-                                                                                    "min_height"))
+                            fallback=not args.no_fallback, rule=args.rule, **given)
     config.validate()
     detector = None if args.oracle else Detector.load(args.checkpoint, device=args.device)
     result = sim_grasp(config, detector)

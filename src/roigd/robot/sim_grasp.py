@@ -11,7 +11,8 @@ Each trial, in a fresh pybullet world (:mod:`roigd.robot.sim_scene`):
    grasps, all with score 1, to validate the experiment itself);
 3. choose the grasp with :meth:`roigd.api.DetectionResult.grasp_for` (the
    paper's rule) among those whose centre lies ``min_height`` or more above
-   the floor (:func:`drop_low_grasps`); *prediction success*: a grasp was chosen and its centre
+   the floor (:func:`drop_low_grasps`) and, with ``max_blockage``, whose
+   fingers find room to come down (:mod:`roigd.robot.clearance`); *prediction success*: a grasp was chosen and its centre
    lies on the target's visible mask;
 4. turn it into a 3-D pose from the depth image and the camera
    (:func:`roigd.robot.pose.camera_grasp_pose`, top-down approach in the
@@ -38,6 +39,7 @@ from PIL import Image
 
 from roigd.api import GRASP_RULES, DetectedObject, DetectionResult, Detector, GraspChoice
 from roigd.errors import DataError, UsageError
+from roigd.robot.clearance import drop_blocked_grasps
 from roigd.robot.pose import Intrinsics, camera_grasp_pose
 from roigd.robot.sim_scene import SCENE_KINDS, TrialScene, build_trial_scene
 from roigd.synth.camera import pixels_to_world
@@ -56,6 +58,11 @@ DEFAULT_OPENING_MARGIN = 0.01
 DEFAULT_MIN_HEIGHT = 0.006
 """Metres above the floor a grasp's centre must lie: the fingers stop 2 mm above it
 (``GripperConfig.floor_clearance``) and need a few millimetres of the object between them."""
+
+DEFAULT_MAX_BLOCKAGE = 0.02
+"""Metres a surface seen inside a finger's footprint may rise above the finger tips' target: a
+finger pushes a little aside, but not a neighbour taller than most of its 2.5 cm reach below the
+grasp point (chosen on multi-object trials of seeds 100, 200 and 300; see the README)."""
 
 TOUCHING_ATTEMPTS = 10
 """In ``multi`` runs, the first attempts of a trial require a target that touches another object."""
@@ -84,6 +91,11 @@ class SimGraspConfig:
         all. The default, 6 mm, follows from the gripper; on seed 100 it
         kept every knife (single-object success 93.8 -> 96.3%) and changed no
         multi-object trial.
+    max_blockage: grasps whose finger footprints hold, in the depth image,
+        a surface more than this many metres above the finger tips' target
+        are not chosen (:func:`roigd.robot.clearance.drop_blocked_grasps`);
+        None checks nothing. The default, 2 cm, was chosen on seeds 100, 200
+        and 300 (multi-object success 190 -> 193 of 240 trials).
     pictures: trials drawn in the picture (the first ones).
     labels: grasp labelling and the gripper (its ``gripper`` is the one executed).
     """
@@ -99,6 +111,7 @@ class SimGraspConfig:
     rule: str = "centre"
     opening_margin: float = DEFAULT_OPENING_MARGIN
     min_height: float = DEFAULT_MIN_HEIGHT
+    max_blockage: float | None = DEFAULT_MAX_BLOCKAGE
     pictures: int = 6
     labels: LabelConfig = field(default_factory=LabelConfig)
 
@@ -113,6 +126,8 @@ class SimGraspConfig:
             raise UsageError(f"--opening-margin must be in [0, 0.1] metres, got {self.opening_margin}")
         if not 0.0 <= self.min_height <= 0.1:
             raise UsageError(f"--min-height must be in [0, 0.1] metres, got {self.min_height}")
+        if self.max_blockage is not None and not -0.1 <= self.max_blockage <= 0.1:
+            raise UsageError(f"--max-blockage must be in [-0.1, 0.1] metres, got {self.max_blockage}")
         if not (32 <= self.width <= 4096 and 32 <= self.height <= 4096):
             raise UsageError(f"image size {self.width}x{self.height} out of range (32..4096 pixels a side)")
 
@@ -160,6 +175,7 @@ class SimGraspReport:
             "outcomes": dict(sorted(Counter(t.reason for t in self.trials).items())),
             "min_score": self.config.min_score, "rule": self.config.rule,
             "opening_margin": self.config.opening_margin, "min_height": self.config.min_height,
+            "max_blockage": self.config.max_blockage,
             "below_threshold": sum(t.grasp is not None and not t.above_threshold for t in self.trials),
             "by_class": {name: _summary(rows) for name, rows in sorted(by_class.items())},
             "trial_list": [asdict(t) for t in self.trials],
@@ -262,6 +278,10 @@ def run_trial(client: int, index: int, config: SimGraspConfig, detector: Detecto
         result = detector(trial.rendering.rgb, depth=trial.rendering.depth)
     if config.min_height > 0:
         result = drop_low_grasps(result, trial, config.min_height, config.labels.gripper.floor_z)
+    if config.max_blockage is not None:
+        cam = trial.scene.camera
+        result = drop_blocked_grasps(result, trial.rendering.depth, cam.K, cam.cam_to_world, config.max_blockage,
+                                     config.opening_margin, config.labels.gripper)
     choice = result.grasp_for(trial.target_name, config.min_score, fallback=config.fallback, rule=config.rule)
     if choice is None:
         reason, rise, success = "no grasp chosen", 0.0, False
