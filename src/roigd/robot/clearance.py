@@ -20,7 +20,9 @@ Metres throughout; pixels follow :mod:`roigd.geometry`.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,6 +30,9 @@ from roigd.errors import DataError
 from roigd.synth.camera import pixels_to_world, world_to_pixels
 from roigd.synth.gripper import GripperConfig, tip_target
 from roigd.synth.pose import GraspPose, PoseConfig, grasp_to_pose
+
+if TYPE_CHECKING:
+    from roigd.api import DetectedObject, DetectionResult
 
 COLUMN_HEIGHT = 0.15
 """Metres above the tips' target up to which a footprint's column is projected into the image."""
@@ -102,21 +107,29 @@ def grasp_blockages(grasps: np.ndarray, depth: np.ndarray, K: np.ndarray, cam_to
     return out
 
 
-def drop_blocked_grasps(result, depth: np.ndarray, K: np.ndarray, cam_to_world: np.ndarray, max_blockage: float,
-                        opening_margin: float, gripper: GripperConfig = GripperConfig(),
-                        pose_config: PoseConfig = PoseConfig()):
-    """``result`` (:class:`roigd.api.DetectionResult`) without the grasps whose blockage exceeds ``max_blockage``.
+def keep_grasps(result: "DetectionResult", keep: Callable[["DetectedObject"], np.ndarray]) -> "DetectionResult":
+    """``result`` with each object's grasps where ``keep(obj)`` (a (G,) bool array) is True.
 
-    A grasp with no valid depth is kept (nothing says it is blocked); an
-    object whose grasps would all go keeps them all (the robot still tries).
+    An object whose grasps would all go keeps them all (the robot still tries).
     """
     objects = []
     for obj in result.objects:
-        if obj.grasps.shape[0] == 0:
-            objects.append(obj)
-            continue
-        blockage = grasp_blockages(obj.grasps, depth, K, cam_to_world, opening_margin, gripper, pose_config)
-        keep = ~(blockage > max_blockage)
-        objects.append(obj if keep.all() or not keep.any() else
-                       replace(obj, grasps=obj.grasps[keep], grasp_scores=obj.grasp_scores[keep]))
+        mask = keep(obj) if obj.grasps.shape[0] else np.ones(0, dtype=bool)
+        objects.append(obj if mask.all() or not mask.any() else
+                       replace(obj, grasps=obj.grasps[mask], grasp_scores=obj.grasp_scores[mask]))
     return replace(result, objects=objects)
+
+
+def drop_blocked_grasps(result: "DetectionResult", depth: np.ndarray, K: np.ndarray, cam_to_world: np.ndarray,
+                        max_blockage: float, opening_margin: float, gripper: GripperConfig = GripperConfig(),
+                        pose_config: PoseConfig = PoseConfig()) -> "DetectionResult":
+    """``result`` without the grasps whose blockage exceeds ``max_blockage`` (metres).
+
+    A grasp with no valid depth is kept (nothing says it is blocked); an
+    object whose grasps would all go keeps them all (:func:`keep_grasps`).
+    """
+    def free(obj: "DetectedObject") -> np.ndarray:
+        blockage = grasp_blockages(obj.grasps, depth, K, cam_to_world, opening_margin, gripper, pose_config)
+        return ~(blockage > max_blockage)
+
+    return keep_grasps(result, free)

@@ -31,7 +31,7 @@ import shutil
 import sys
 import tempfile
 from collections import Counter, defaultdict
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +39,7 @@ from PIL import Image
 
 from roigd.api import GRASP_RULES, DetectedObject, DetectionResult, Detector, GraspChoice
 from roigd.errors import DataError, UsageError
-from roigd.robot.clearance import drop_blocked_grasps
+from roigd.robot.clearance import drop_blocked_grasps, keep_grasps
 from roigd.robot.pose import Intrinsics, camera_grasp_pose
 from roigd.robot.sim_scene import SCENE_KINDS, TrialScene, build_trial_scene
 from roigd.synth.camera import pixels_to_world
@@ -216,18 +216,14 @@ def drop_low_grasps(result: DetectionResult, trial: TrialScene, min_height: floa
     depth keeps the grasp); an object whose grasps would all go keeps them all.
     """
     cam, depth = trial.scene.camera, trial.rendering.depth
-    objects = []
-    for obj in result.objects:
-        if obj.grasps.shape[0] == 0:
-            objects.append(obj)
-            continue
+
+    def high_enough(obj: DetectedObject) -> np.ndarray:
         u = np.clip(np.round(obj.grasps[:, 0]).astype(int), 0, depth.shape[1] - 1)
         v = np.clip(np.round(obj.grasps[:, 1]).astype(int), 0, depth.shape[0] - 1)
         z = pixels_to_world(np.stack([u, v], 1).astype(float), depth[v, u], cam.K, cam.cam_to_world)[:, 2]
-        keep = ~(z < floor_z + min_height)
-        objects.append(obj if keep.all() or not keep.any() else
-                       replace(obj, grasps=obj.grasps[keep], grasp_scores=obj.grasp_scores[keep]))
-    return replace(result, objects=objects)
+        return ~(z < floor_z + min_height)
+
+    return keep_grasps(result, high_enough)
 
 
 def _on_target(choice: GraspChoice | None, trial: TrialScene) -> bool:
