@@ -37,7 +37,7 @@ def register(subparsers) -> None:
                              "(default 0.006; 0: keep all)")
     parser.add_argument("--max-blockage", type=float, metavar="M",
                         help="skip grasps where the depth image shows a surface more than M metres above a "
-                             "finger tip's target inside that finger's footprint (default 0.02)")
+                             "finger tip's target inside that finger's footprint (default 0.005)")
     parser.add_argument("--no-blockage-check", action="store_true", help="do not check the fingers' footprints")
     parser.add_argument("--size", default="640x480", metavar="WxH", help="rendered image size (640x480)")
     parser.add_argument("--picture", type=Path, metavar="FILE.png", help="write a picture of the first trials")

@@ -59,10 +59,10 @@ DEFAULT_MIN_HEIGHT = 0.006
 """Metres above the floor a grasp's centre must lie: the fingers stop 2 mm above it
 (``GripperConfig.floor_clearance``) and need a few millimetres of the object between them."""
 
-DEFAULT_MAX_BLOCKAGE = 0.02
-"""Metres a surface seen inside a finger's footprint may rise above the finger tips' target: a
-finger pushes a little aside, but not a neighbour taller than most of its 2.5 cm reach below the
-grasp point (chosen on multi-object trials of seeds 100, 200 and 300; see the README)."""
+DEFAULT_MAX_BLOCKAGE = 0.005
+"""Metres a surface seen inside a finger's footprint may rise above the finger tips' target (a few
+millimetres of depth noise or of an edge the finger pushes aside). Chosen on multi-object trials
+of seeds 100, 200 and 300 among 0, 0.5, 1, 2 and 3 cm (see the README)."""
 
 TOUCHING_ATTEMPTS = 10
 """In ``multi`` runs, the first attempts of a trial require a target that touches another object."""
@@ -94,8 +94,8 @@ class SimGraspConfig:
     max_blockage: grasps whose finger footprints hold, in the depth image,
         a surface more than this many metres above the finger tips' target
         are not chosen (:func:`roigd.robot.clearance.drop_blocked_grasps`);
-        None checks nothing. The default, 2 cm, was chosen on seeds 100, 200
-        and 300 (multi-object success 190 -> 193 of 240 trials).
+        None checks nothing. The default, 5 mm, was chosen on seeds 100, 200
+        and 300 (multi-object success 190 -> 200 of 240 trials).
     pictures: trials drawn in the picture (the first ones).
     labels: grasp labelling and the gripper (its ``gripper`` is the one executed).
     """
