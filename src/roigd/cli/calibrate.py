@@ -8,7 +8,8 @@ from dataclasses import asdict
 from pathlib import Path
 
 from roigd.cli.output import emit_json, format_table
-from roigd.data.registry import FORMATS, open_dataset
+from roigd.cli.args import add_checkpoint_arg, add_data_args
+from roigd.data.registry import open_dataset
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -21,9 +22,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "wrong'. Rankings and mAP do not change. Cascade: try every FCGN score threshold of "
                     "0.05, 0.06, ..., 0.50 and write the checkpoint with the one of the highest mAP with "
                     "grasp (ties: the closest to the paper's 0.25).")
-    parser.add_argument("--checkpoint", required=True, type=Path, help="ROI-GD or cascade checkpoint")
-    parser.add_argument("--data", required=True, type=Path, help="data set folder (held-out images)")
-    parser.add_argument("--format", required=True, choices=sorted(FORMATS), help="data set format")
+    add_checkpoint_arg(parser, help="ROI-GD or cascade checkpoint", required=True)
+    add_data_args(parser, "data set folder (held-out images)")
     parser.add_argument("--split", default="all", help="split to fit on (default: all; 'all' for every image)")
     parser.add_argument("out", type=Path, help="calibrated checkpoint to write")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")

@@ -6,6 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
+from roigd.cli.args import add_checkpoint_arg
 from roigd.cli.output import emit_json, format_table
 
 
@@ -14,7 +15,7 @@ def register(subparsers) -> None:
         "demo", help="run the model on a synthetic scene and draw what it finds",
         description="Build one synthetic table-top scene in pybullet, run the model on it, write a picture of "
                     "every object's box and best grasp, and print a table of the objects and their best grasps.")
-    parser.add_argument("--checkpoint", type=Path, help="checkpoint file (default: the shipped default model)")
+    add_checkpoint_arg(parser)
     parser.add_argument("--out", type=Path, default=Path("demo.png"), help="picture to write (demo.png)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the scene (0)")
     parser.add_argument("--min-score", type=float, default=0.3, help="objects drawn and listed from this score (0.3)")

@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from roigd.cli.args import add_checkpoint_arg, add_data_args
 from roigd.cli.output import emit_json
 from roigd.cli.score import format_result
-from roigd.data.registry import FORMATS, open_dataset
+from roigd.data.registry import open_dataset
 
 DEFAULT_EVAL_SPLIT = {"vmrd": "test", "cornell": "iw-0-test", "jacquard": "iw-0-test"}
 """The split evaluated when none is named."""
@@ -18,9 +19,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "eval", help="evaluate a checkpoint on a data set (grasp accuracy, mAP with grasp)",
         description="Run a trained network on a split of a data set, write the predictions file that "
                     "`roigd score` reads, and print the same scores `roigd score` gives for it.")
-    parser.add_argument("--checkpoint", type=Path, help="checkpoint file (default: the shipped default model)")
-    parser.add_argument("--data", required=True, type=Path, help="data set folder")
-    parser.add_argument("--format", required=True, choices=sorted(FORMATS), help="data set format")
+    add_checkpoint_arg(parser)
+    add_data_args(parser)
     parser.add_argument("--split", help="split to evaluate (default: test for vmrd, iw-0-test otherwise; "
                                         "'all' for every image)")
     parser.add_argument("--predictions", type=Path, help="write the predictions JSON here")

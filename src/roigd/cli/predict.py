@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from roigd.cli.args import add_checkpoint_arg
 from roigd.cli.output import emit_json, format_table
 from roigd.errors import UsageError
 
@@ -32,7 +33,7 @@ def register(subparsers) -> None:
                         help="one depth file per image (.tiff metres, .png millimetres or .npy metres)")
     parser.add_argument("--intrinsics", type=Path, metavar="K.json",
                         help='camera intrinsics {"fx","fy","cx","cy","width","height"} or {"K","width","height"}')
-    parser.add_argument("--checkpoint", type=Path, help="checkpoint file (default: the shipped default model)")
+    add_checkpoint_arg(parser)
     parser.add_argument("--out", type=Path, metavar="DIR", help="write DIR/<stem>.png and DIR/predictions.json")
     parser.add_argument("--min-score", type=float, default=0.3, help="objects drawn and listed from this score (0.3)")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device (default: cpu)")

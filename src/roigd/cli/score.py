@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from roigd.cli.args import add_data_args
 from roigd.cli.output import emit_json, format_table
-from roigd.data.registry import FORMATS, open_dataset
+from roigd.data.registry import open_dataset
 from roigd.evaluation.predictions import read_predictions
 from roigd.evaluation.scoring import ScoreResult, score
 
@@ -17,8 +18,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Score the predictions file that `roigd eval` writes against a data set: top-1 grasp "
                     "accuracy by the rectangle metric (IoU > 0.25, angle < 30 degrees) and, for "
                     "multi-object scenes, mAP with grasp and object mAP per class.")
-    parser.add_argument("--data", required=True, type=Path, help="data set folder")
-    parser.add_argument("--format", required=True, choices=sorted(FORMATS), help="data set format")
+    add_data_args(parser)
     parser.add_argument("--predictions", required=True, type=Path, help="predictions JSON file")
     parser.add_argument("--split", help="score only this split of the data set (e.g. test)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from roigd.data.registry import FORMATS, open_dataset
+from roigd.cli.args import add_data_args
+from roigd.data.registry import open_dataset
 from roigd.errors import UsageError
 from roigd.viz import annotation_objects, draw_objects, save_png
 
@@ -15,8 +16,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "show", help="draw an image's objects and grasps",
         description="Draw one image of a data set: each object's box and class, and its grasps in "
                     "its own colour (thick edges: where the fingers are; thin: the closing sides).")
-    parser.add_argument("--data", required=True, type=Path, help="data set folder")
-    parser.add_argument("--format", required=True, choices=sorted(FORMATS), help="data set format")
+    add_data_args(parser)
     which = parser.add_mutually_exclusive_group(required=True)
     which.add_argument("--index", type=int, help="position of the image in the data set (0-based)")
     which.add_argument("--image", help="image id (as in predictions files)")

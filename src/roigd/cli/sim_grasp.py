@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from roigd.cli.args import add_checkpoint_arg
 from roigd.cli.output import emit_json, format_table
 
 
@@ -19,7 +20,7 @@ def register(subparsers) -> None:
     parser.add_argument("--scenes", choices=("single", "multi"), default="single", help="scene kind (single)")
     parser.add_argument("--trials", type=int, default=80, help="number of trials (80)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the scenes (0)")
-    parser.add_argument("--checkpoint", type=Path, help="checkpoint file (default: the shipped default model)")
+    add_checkpoint_arg(parser)
     parser.add_argument("--oracle", action="store_true",
                         help="use the labelled grasps instead of a network (validates the experiment itself)")
     parser.add_argument("--min-score", type=float, default=0.5,

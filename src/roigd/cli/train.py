@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from roigd.cli.args import add_data_args
 from roigd.cli.output import emit_json, format_table
-from roigd.data.registry import FORMATS
 from roigd.model.config import BACKBONES, INPUT_MODES, MODEL_KINDS
 from roigd.train.presets import PRESETS
 
@@ -25,9 +25,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "latest.pt, best.pt). Start from a preset and change single settings; --resume "
                     "continues a stopped run exactly. Under `torchrun --nproc_per_node N` the batch is "
                     "shared over N processes (DDP: gloo on CPU, nccl on GPU).")
-    parser.add_argument("--data", required=True, type=Path, action="append",
-                        help="data set folder; repeat to train on several (image ids become FOLDER/ID)")
-    parser.add_argument("--format", required=True, choices=sorted(FORMATS), help="data set format")
+    add_data_args(parser, "data set folder; repeat to train on several (image ids become FOLDER/ID)", repeat=True)
     parser.add_argument("--model", choices=MODEL_KINDS, help="network (default: roigd)")
     parser.add_argument("--out", required=True, type=Path, help="run folder")
     parser.add_argument("--preset", choices=sorted(PRESETS), help="settings to start from (default: synth)")

@@ -1,0 +1,28 @@
+"""Options several commands share, spelled once: ``--data`` / ``--format`` and ``--checkpoint``.
+
+Imports no torch (parsers are built before any command runs).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from roigd.data.registry import FORMATS
+
+DEFAULT_CHECKPOINT_HELP = "checkpoint file (default: the shipped default model)"
+
+
+def add_data_args(parser: argparse.ArgumentParser, data_help: str = "data set folder", repeat: bool = False) -> None:
+    """``--data FOLDER`` (required; with ``repeat`` given once or more, a list) and ``--format F``."""
+    if repeat:
+        parser.add_argument("--data", required=True, type=Path, action="append", help=data_help)
+    else:
+        parser.add_argument("--data", required=True, type=Path, help=data_help)
+    parser.add_argument("--format", required=True, choices=sorted(FORMATS), help="data set format")
+
+
+def add_checkpoint_arg(parser: argparse.ArgumentParser, help: str = DEFAULT_CHECKPOINT_HELP,
+                       required: bool = False) -> None:
+    """``--checkpoint FILE`` (optional unless ``required``: the shipped default model otherwise)."""
+    parser.add_argument("--checkpoint", required=required, type=Path, help=help)
