@@ -99,6 +99,10 @@ class DetectionResult:
     depth: np.ndarray | None
     class_names: tuple[str, ...]
 
+    def objects_named(self, name: str) -> list[DetectedObject]:
+        """The detected objects of class ``name``, best-scored first (class-agnostic ones are ``AGNOSTIC_NAME``)."""
+        return [o for o in self.objects if (o.name or AGNOSTIC_NAME) == name]
+
     def grasp_for(self, name: str, min_score: float = GRASP_SCORE_THRESHOLD,
                   fallback: bool = False, rule: str = "centre") -> GraspChoice | None:
         """The grasp to execute on the object of class ``name``, chosen as the paper does.
@@ -121,7 +125,7 @@ class DetectionResult:
             raise UsageError(f"unknown class {name!r}; this model knows: {', '.join(self.class_names)}")
         if rule not in GRASP_RULES:
             raise UsageError(f"unknown grasp rule {rule!r}; choose one of {', '.join(GRASP_RULES)}")
-        candidates = [o for o in self.objects if (o.name or AGNOSTIC_NAME) == name]
+        candidates = self.objects_named(name)
         if not candidates:
             return None
         obj = candidates[0]

@@ -31,7 +31,7 @@ import shutil
 import sys
 import tempfile
 from collections import Counter, defaultdict
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -272,6 +272,8 @@ def run_trial(client: int, index: int, config: SimGraspConfig, detector: Detecto
         result = oracle_result(trial)
     else:
         result = detector(trial.rendering.rgb, depth=trial.rendering.depth)
+    # only the target's class can be chosen: filter (and pose) no other object's grasps
+    result = replace(result, objects=result.objects_named(trial.target_name))
     if config.min_height > 0:
         result = drop_low_grasps(result, trial, config.min_height, config.labels.gripper.floor_z)
     if config.max_blockage is not None:
