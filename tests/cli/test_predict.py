@@ -74,3 +74,35 @@ def test_errors(files, capsys, extra, message):
     assert main(["predict", *args, "--checkpoint", str(ckpt)]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+def test_target_grasp_and_its_pose(files, capsys):
+    root, ckpt = files
+    assert main(["predict", str(root / "a.png"), "--checkpoint", str(ckpt), "--json"]) == 0
+    name = json.loads(capsys.readouterr().out)["images"][0]["detections"][0]["label"]
+    assert main(["predict", str(root / "a.png"), "--depth", str(root / "a.npy"), "--intrinsics", str(root / "K.json"),
+                 "--checkpoint", str(ckpt), "--target", name, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    record = out["targets"]["a"]
+    detection = out["images"][0]["detections"][record["detection"]]
+    assert record["class"] == detection["label"] == name
+    # the chosen grasp is one of that detection's and the best-scored detection of the class
+    assert any(np.allclose(record["grasp"], [g[k] for k in ("x", "y", "w", "h", "theta")], atol=1e-3)
+               for g in detection["grasps"])
+    assert detection is next(d for d in out["images"][0]["detections"] if d["label"] == name)
+    assert record["pose"]["position"][2] == pytest.approx(0.6)
+    assert main(["predict", str(root / "a.png"), "--checkpoint", str(ckpt), "--target", name]) == 0
+    assert f"target {name}: detection {record['detection']}" in capsys.readouterr().out
+
+
+def test_target_not_found_and_unknown(files, capsys):
+    from roigd.api import DetectionResult
+    from roigd.cli.predict import target_line, target_record
+
+    empty = DetectionResult(objects=[], image=np.zeros((H, W, 3), np.uint8), depth=None, class_names=("ball", "mug"))
+    assert target_record(empty, "mug", None, None, None) is None
+    assert target_line("mug", None) == "target mug: not found"
+    root, ckpt = files
+    assert main(["predict", str(root / "a.png"), "--checkpoint", str(ckpt), "--target", "giraffe"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown class 'giraffe'" in err and "ball, mug" in err and err.count("\n") == 1

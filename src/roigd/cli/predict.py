@@ -11,6 +11,13 @@ to a list parallel to its detections, each a list parallel to that
 detection's grasps of ``{"position": [x, y, z] (m), "approach": [3],
 "closing": [3], "width": m, "jaw": m, "matrix": 4x4}`` in the camera frame
 (x right, y down, z forward), or null where the rectangle holds no valid depth.
+With ``--target CLASS`` it also holds ``"targets"``: for each image id, null
+when no object of that class was found, else the grasp a robot asked for that
+class would execute (:meth:`roigd.api.DetectionResult.grasp_for`, the paper's
+rule with ``fallback=True``): ``{"class", "detection" (index into the image's
+detections), "object_score", "grasp": [x, y, w, h, theta], "score",
+"above_threshold"}``, with depth and intrinsics also ``"pose"`` (as above, or
+null).
 """
 
 from __future__ import annotations
@@ -36,6 +43,9 @@ def register(subparsers) -> None:
     add_checkpoint_arg(parser)
     parser.add_argument("--out", type=Path, metavar="DIR", help="write DIR/<stem>.png and DIR/predictions.json")
     parser.add_argument("--min-score", type=float, default=0.3, help="objects drawn and listed from this score (0.3)")
+    parser.add_argument("--target", metavar="CLASS",
+                        help="also report the grasp to execute on the object of this class (the paper's choice: "
+                             "of its grasps scoring > 0.5, the one closest to its box centre)")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device (default: cpu)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     parser.set_defaults(func=run)
@@ -60,7 +70,10 @@ def run(args: argparse.Namespace) -> int:
     _check_args(args)
     intrinsics = load_intrinsics(args.intrinsics) if args.intrinsics is not None else None
     detector = Detector.load(args.checkpoint, device=args.device)
-    predictions, poses, tables = [], {}, []
+    if args.target is not None and args.target not in detector.class_names:
+        raise UsageError(f"--target: unknown class {args.target!r}; this model knows: "
+                         f"{', '.join(detector.class_names)}")
+    predictions, poses, targets, tables = [], {}, {}, []
     for k, path in enumerate(args.images):
         rgb = as_rgb(path)
         depth = as_depth(args.depth[k], rgb) if args.depth is not None else None
@@ -70,6 +83,9 @@ def run(args: argparse.Namespace) -> int:
         predictions.append(result.to_predictions(path.stem))
         if intrinsics is not None:
             poses[path.stem] = result_poses(result.objects, depth, intrinsics, source=args.depth[k])
+        if args.target is not None:
+            targets[path.stem] = target_record(result, args.target, depth if intrinsics is not None else None,
+                                               intrinsics, None if args.depth is None else args.depth[k])
         if args.out is not None:
             save_png(args.out / f"{path.stem}.png", result.draw(min_score=args.min_score))
         tables.append((path, object_rows(result, poses.get(path.stem), args.min_score)))
@@ -79,13 +95,51 @@ def run(args: argparse.Namespace) -> int:
         out = to_json_dict(predictions)
         if intrinsics is not None:
             out["poses"] = poses
+        if args.target is not None:
+            out["targets"] = targets
         emit_json(out)
         return 0
     for path, (headers, rows) in tables:
         print(f"{path}: {len(rows)} objects with score >= {args.min_score}")
         if rows:
             print(format_table(headers, rows))
+        if args.target is not None:
+            print(target_line(args.target, targets[path.stem]))
     return 0
+
+
+def target_record(result, name: str, depth, intrinsics, source) -> dict | None:
+    """The ``targets`` entry of one image (see the module docstring); None when no ``name`` was found.
+
+    depth, intrinsics: both or neither; with them the chosen grasp's pose is added.
+    """
+    from roigd.robot.pose import grasp_pose_dict
+
+    choice = result.grasp_for(name, fallback=True)
+    if choice is None:
+        return None
+    record = {"class": name, "detection": next(i for i, o in enumerate(result.objects) if o is choice.obj),
+              "object_score": float(choice.obj.score), "grasp": [float(v) for v in choice.grasp],
+              "score": choice.score, "above_threshold": choice.above_threshold}
+    if intrinsics is not None:
+        record["pose"] = grasp_pose_dict(choice.grasp, depth, intrinsics, source=source)
+    return record
+
+
+def target_line(name: str, record: dict | None) -> str:
+    """One line for people: the grasp chosen for class ``name`` (pixels, degrees; metres with a pose)."""
+    if record is None:
+        return f"target {name}: not found"
+    grasp = " ".join(f"{v:.1f}" for v in record["grasp"])
+    line = (f"target {name}: detection {record['detection']} (score {record['object_score']:.2f}), "
+            f"grasp x y w h theta {grasp} (score {record['score']:.2f}"
+            f"{'' if record['above_threshold'] else ', none above 0.5: best-scored taken'})")
+    pose = record.get("pose")
+    if pose is not None:
+        line += f", point {' '.join(f'{v:.3f}' for v in pose['position'])} m, opening {pose['width']:.3f} m"
+    elif "pose" in record:
+        line += ", no valid depth in the rectangle"
+    return line
 
 
 def object_rows(result, poses: list | None, min_score: float) -> tuple[list[str], list[tuple]]:

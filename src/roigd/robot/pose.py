@@ -143,15 +143,19 @@ def result_poses(objects: list, depth: np.ndarray, intrinsics: Intrinsics,
                  cam_to_world: np.ndarray | None = None, source: str | Path | None = None) -> list[list[dict | None]]:
     """For each detected object (:class:`roigd.api.DetectedObject`), for each of its grasps,
     :func:`pose_to_dict` of its pose, or None where the rectangle holds no valid depth."""
-    out = []
-    for obj in objects:
-        rows: list[dict | None] = []
-        for grasp in obj.grasps:
-            try:
-                rows.append(pose_to_dict(camera_grasp_pose(grasp, depth, intrinsics, cam_to_world, source=source)))
-            except DataError as exc:
-                if "no valid depth" not in exc.message:
-                    raise
-                rows.append(None)
-        out.append(rows)
-    return out
+    return [[grasp_pose_dict(grasp, depth, intrinsics, cam_to_world, source) for grasp in obj.grasps]
+            for obj in objects]
+
+
+def grasp_pose_dict(grasp: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics,
+                    cam_to_world: np.ndarray | None = None, source: str | Path | None = None) -> dict | None:
+    """:func:`pose_to_dict` of one grasp's pose, or None where its rectangle holds no valid depth.
+
+    Other bad input (depth that does not fit the intrinsics) still raises DataError.
+    """
+    try:
+        return pose_to_dict(camera_grasp_pose(grasp, depth, intrinsics, cam_to_world, source=source))
+    except DataError as exc:
+        if "no valid depth" not in exc.message:
+            raise
+        return None
