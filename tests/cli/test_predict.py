@@ -81,7 +81,7 @@ def test_target_grasp_and_its_pose(files, capsys):
     assert main(["predict", str(root / "a.png"), "--checkpoint", str(ckpt), "--json"]) == 0
     name = json.loads(capsys.readouterr().out)["images"][0]["detections"][0]["label"]
     assert main(["predict", str(root / "a.png"), "--depth", str(root / "a.npy"), "--intrinsics", str(root / "K.json"),
-                 "--checkpoint", str(ckpt), "--target", name, "--json"]) == 0
+                 "--checkpoint", str(ckpt), "--target", name, "--min-score", "0", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     record = out["targets"]["a"]
     detection = out["images"][0]["detections"][record["detection"]]
@@ -91,8 +91,12 @@ def test_target_grasp_and_its_pose(files, capsys):
                for g in detection["grasps"])
     assert detection is next(d for d in out["images"][0]["detections"] if d["label"] == name)
     assert record["pose"]["position"][2] == pytest.approx(0.6)
-    assert main(["predict", str(root / "a.png"), "--checkpoint", str(ckpt), "--target", name]) == 0
+    assert main(["predict", str(root / "a.png"), "--checkpoint", str(ckpt), "--target", name, "--min-score", "0"]) == 0
     assert f"target {name}: detection {record['detection']}" in capsys.readouterr().out
+    # an object below --min-score is not offered: the untrained model scores nothing 0.99
+    assert main(["predict", str(root / "a.png"), "--checkpoint", str(ckpt), "--target", name, "--min-score", "0.99",
+                 "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["targets"] == {"a": None}
 
 
 def test_target_not_found_and_unknown(files, capsys):
@@ -100,7 +104,7 @@ def test_target_not_found_and_unknown(files, capsys):
     from roigd.cli.predict import target_line, target_record
 
     empty = DetectionResult(objects=[], image=np.zeros((H, W, 3), np.uint8), depth=None, class_names=("ball", "mug"))
-    assert target_record(empty, "mug", None, None, None) is None
+    assert target_record(empty, "mug", 0.0, None, None, None) is None
     assert target_line("mug", None) == "target mug: not found"
     root, ckpt = files
     assert main(["predict", str(root / "a.png"), "--checkpoint", str(ckpt), "--target", "giraffe"]) == 2

@@ -12,7 +12,7 @@ detection's grasps of ``{"position": [x, y, z] (m), "approach": [3],
 "closing": [3], "width": m, "jaw": m, "matrix": 4x4}`` in the camera frame
 (x right, y down, z forward), or null where the rectangle holds no valid depth.
 With ``--target CLASS`` it also holds ``"targets"``: for each image id, null
-when no object of that class was found, else the grasp a robot asked for that
+when no object of that class scored ``--min-score`` or more, else the grasp a robot asked for that
 class would execute (:meth:`roigd.api.DetectionResult.grasp_for`, the paper's
 rule with ``fallback=True``): ``{"class", "detection" (index into the image's
 detections), "object_score", "grasp": [x, y, w, h, theta], "score",
@@ -44,8 +44,9 @@ def register(subparsers) -> None:
     parser.add_argument("--out", type=Path, metavar="DIR", help="write DIR/<stem>.png and DIR/predictions.json")
     parser.add_argument("--min-score", type=float, default=0.3, help="objects drawn and listed from this score (0.3)")
     parser.add_argument("--target", metavar="CLASS",
-                        help="also report the grasp to execute on the object of this class (the paper's choice: "
-                             "of its grasps scoring > 0.5, the one closest to its box centre)")
+                        help="also report the grasp to execute on the best-scored object of this class scoring at least "
+                             "--min-score (the paper's choice: of its grasps scoring > 0.5, the one closest to "
+                             "its box centre)")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device (default: cpu)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     parser.set_defaults(func=run)
@@ -84,8 +85,9 @@ def run(args: argparse.Namespace) -> int:
         if intrinsics is not None:
             poses[path.stem] = result_poses(result.objects, depth, intrinsics, source=args.depth[k])
         if args.target is not None:
-            targets[path.stem] = target_record(result, args.target, depth if intrinsics is not None else None,
-                                               intrinsics, None if args.depth is None else args.depth[k])
+            targets[path.stem] = target_record(result, args.target, args.min_score,
+                                               depth if intrinsics is not None else None, intrinsics,
+                                               None if args.depth is None else args.depth[k])
         if args.out is not None:
             save_png(args.out / f"{path.stem}.png", result.draw(min_score=args.min_score))
         tables.append((path, object_rows(result, poses.get(path.stem), args.min_score)))
@@ -108,14 +110,17 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def target_record(result, name: str, depth, intrinsics, source) -> dict | None:
-    """The ``targets`` entry of one image (see the module docstring); None when no ``name`` was found.
+def target_record(result, name: str, min_score: float, depth, intrinsics, source) -> dict | None:
+    """The ``targets`` entry of one image (see the module docstring); None when no ``name`` scored ``min_score``.
 
     depth, intrinsics: both or neither; with them the chosen grasp's pose is added.
     """
+    from dataclasses import replace
+
     from roigd.robot.pose import grasp_pose_dict
 
-    choice = result.grasp_for(name, fallback=True)
+    confident = replace(result, objects=[o for o in result.objects if o.score >= min_score])
+    choice = confident.grasp_for(name, fallback=True)
     if choice is None:
         return None
     record = {"class": name, "detection": next(i for i, o in enumerate(result.objects) if o is choice.obj),
