@@ -24,10 +24,17 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from roigd.cli.args import add_checkpoint_arg
 from roigd.cli.output import emit_json, format_table
 from roigd.errors import UsageError
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from roigd.api import DetectionResult
+    from roigd.robot.pose import Intrinsics
 
 
 def register(subparsers) -> None:
@@ -110,7 +117,8 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def target_record(result, name: str, min_score: float, depth, intrinsics, source) -> dict | None:
+def target_record(result: DetectionResult, name: str, min_score: float, depth: np.ndarray | None,
+                  intrinsics: Intrinsics | None, source: Path | None) -> dict | None:
     """The ``targets`` entry of one image (see the module docstring); None when no ``name`` scored ``min_score``.
 
     depth, intrinsics: both or neither; with them the chosen grasp's pose is added.
