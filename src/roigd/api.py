@@ -43,6 +43,16 @@ GRASP_RULES = ("centre", "score")
 """How :meth:`DetectionResult.grasp_for` picks among the grasps above the threshold:
 ``centre`` (the paper's: closest to the object's box centre) or ``score`` (the best-scored)."""
 
+
+def check_class_name(name: str, class_names: tuple[str, ...], option: str | None = None) -> None:
+    """Raise UsageError, listing the known classes, unless ``name`` is one of ``class_names``.
+
+    option: the command-line option that gave ``name``, named first in the message.
+    """
+    if name not in class_names:
+        where = f"{option}: " if option else ""
+        raise UsageError(f"{where}unknown class {name!r}; this model knows: {', '.join(class_names)}")
+
 ImageInput = np.ndarray | Image.Image | str | Path
 
 
@@ -121,8 +131,7 @@ class DetectionResult:
         mined base rate (0.25) even when it ranks them well, so the paper's
         0.5 assumes a confident, well-trained classifier.
         """
-        if name not in self.class_names:
-            raise UsageError(f"unknown class {name!r}; this model knows: {', '.join(self.class_names)}")
+        check_class_name(name, self.class_names)
         if rule not in GRASP_RULES:
             raise UsageError(f"unknown grasp rule {rule!r}; choose one of {', '.join(GRASP_RULES)}")
         candidates = self.objects_named(name)

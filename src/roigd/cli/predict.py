@@ -23,6 +23,7 @@ null).
 from __future__ import annotations
 
 import argparse
+from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -70,7 +71,7 @@ def _check_args(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from roigd.api import Detector, as_depth, as_rgb
+    from roigd.api import Detector, as_depth, as_rgb, check_class_name
     from roigd.viz import save_png
     from roigd.evaluation.predictions import to_json_dict, write_predictions
     from roigd.robot.pose import load_intrinsics, result_poses
@@ -78,9 +79,8 @@ def run(args: argparse.Namespace) -> int:
     _check_args(args)
     intrinsics = load_intrinsics(args.intrinsics) if args.intrinsics is not None else None
     detector = Detector.load(args.checkpoint, device=args.device)
-    if args.target is not None and args.target not in detector.class_names:
-        raise UsageError(f"--target: unknown class {args.target!r}; this model knows: "
-                         f"{', '.join(detector.class_names)}")
+    if args.target is not None:  # before any image is read: grasp_for would say so on the first
+        check_class_name(args.target, detector.class_names, "--target")
     predictions, poses, targets, tables = [], {}, {}, []
     for k, path in enumerate(args.images):
         rgb = as_rgb(path)
@@ -143,13 +143,12 @@ def target_line(name: str, record: dict | None) -> str:
     """One line for people: the grasp chosen for class ``name`` (pixels, degrees; metres with a pose)."""
     if record is None:
         return f"target {name}: not found"
-    grasp = " ".join(f"{v:.1f}" for v in record["grasp"])
     line = (f"target {name}: detection {record['detection']} (score {record['object_score']:.2f}), "
-            f"grasp x y w h theta {grasp} (score {record['score']:.2f}"
+            f"grasp x y w h theta {_spaced(record['grasp'], 1)} (score {record['score']:.2f}"
             f"{'' if record['above_threshold'] else ', none above 0.5: best-scored taken'})")
     pose = record.get("pose")
     if pose is not None:
-        line += f", point {' '.join(f'{v:.3f}' for v in pose['position'])} m, opening {pose['width']:.3f} m"
+        line += f", point {_spaced(pose['position'], 3)} m, opening {pose['width']:.3f} m"
     elif "pose" in record:
         line += ", no valid depth in the rectangle"
     return line
@@ -164,12 +163,17 @@ def object_rows(result, poses: list | None, min_score: float) -> tuple[list[str]
     for k, obj in enumerate(result.objects):
         if obj.score < min_score:
             continue
-        grasp = " ".join(f"{v:.1f}" for v in obj.grasps[0]) if len(obj.grasps) else "-"
-        row = [obj.name or "object", obj.score, " ".join(f"{v:.0f}" for v in obj.box), grasp,
+        grasp = _spaced(obj.grasps[0], 1) if len(obj.grasps) else "-"
+        row = [obj.name or "object", obj.score, _spaced(obj.box, 0), grasp,
                float(obj.grasp_scores[0]) if len(obj.grasps) else float("nan")]
         if poses is not None:
             pose = poses[k][0] if poses[k] else None
-            row += [" ".join(f"{v:.3f}" for v in pose["position"]) if pose else "-",
+            row += [_spaced(pose["position"], 3) if pose else "-",
                     pose["width"] if pose else float("nan")]
         rows.append(tuple(row))
     return headers, rows
+
+
+def _spaced(values: Iterable[float], digits: int) -> str:
+    """``values`` (numbers) written with ``digits`` decimals, separated by spaces."""
+    return " ".join(f"{v:.{digits}f}" for v in values)
