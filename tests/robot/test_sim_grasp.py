@@ -13,8 +13,8 @@ from roigd.data.torch_dataset import LabelMap
 from roigd.errors import UsageError
 from roigd.model.config import ModelConfig
 from roigd.model.factory import build_model
-from roigd.robot.sim_grasp import (DEFAULT_MAX_BLOCKAGE, DEFAULT_MIN_HEIGHT, DEFAULT_OPENING_MARGIN, SimGraspConfig,
-                                   sim_grasp)
+from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_MIN_HEIGHT, DEFAULT_OPENING_MARGIN
+from roigd.robot.sim_grasp import SimGraspConfig, sim_grasp
 from roigd.synth.objects import CATEGORIES
 from roigd.train.checkpoint import Checkpoint, save_checkpoint
 
@@ -107,6 +107,14 @@ def test_bad_arguments(tmp_path, capsys):
                                      step=0, model=build_model("roigd", 2, config).state_dict()))
     with pytest.raises(UsageError, match="does not know the synthetic classes"):
         sim_grasp(SimGraspConfig(trials=1), Detector.load(path), progress=False)
+
+
+def test_the_help_writes_the_defaults_the_run_uses(capsys):
+    with pytest.raises(SystemExit):
+        main(["sim-grasp", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for value in (DEFAULT_OPENING_MARGIN, DEFAULT_MIN_HEIGHT, DEFAULT_MAX_BLOCKAGE):
+        assert f"(default {value:g}" in text
 
 
 def test_grasps_on_parts_lower_than_the_fingers_reach_are_dropped():

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from roigd.cli.args import add_checkpoint_arg
 from roigd.cli.output import emit_json, format_table
+from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_MIN_HEIGHT, DEFAULT_OPENING_MARGIN
 
 
 def register(subparsers) -> None:
@@ -32,13 +33,13 @@ def register(subparsers) -> None:
                         help="which grasp above --min-score: closest to the object's centre (the paper's) or "
                              "the best-scored (centre)")
     parser.add_argument("--opening-margin", type=float, metavar="M",
-                        help="metres added to the predicted opening before the approach (default 0.01)")
+                        help=f"metres added to the predicted opening before the approach (default {DEFAULT_OPENING_MARGIN:g})")
     parser.add_argument("--min-height", type=float, metavar="M",
                         help="skip grasps whose centre lies less than M metres above the floor "
-                             "(default 0.006; 0: keep all)")
+                             f"(default {DEFAULT_MIN_HEIGHT:g}; 0: keep all)")
     parser.add_argument("--max-blockage", type=float, metavar="M",
                         help="skip grasps where the depth image shows a surface more than M metres above a "
-                             "finger tip's target inside that finger's footprint (default 0.005)")
+                             f"finger tip's target inside that finger's footprint (default {DEFAULT_MAX_BLOCKAGE:g})")
     parser.add_argument("--no-blockage-check", action="store_true", help="do not check the fingers' footprints")
     parser.add_argument("--size", default="640x480", metavar="WxH", help="rendered image size (640x480)")
     parser.add_argument("--picture", type=Path, metavar="FILE.png", help="write a picture of the first trials")

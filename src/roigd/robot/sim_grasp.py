@@ -40,6 +40,7 @@ from PIL import Image
 from roigd.api import GRASP_RULES, DetectedObject, DetectionResult, Detector, GraspChoice
 from roigd.errors import DataError, UsageError
 from roigd.robot.clearance import drop_blocked_grasps, keep_grasps
+from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_MIN_HEIGHT, DEFAULT_OPENING_MARGIN
 from roigd.robot.pose import Intrinsics, camera_grasp_pose
 from roigd.robot.sim_scene import SCENE_KINDS, TrialScene, build_trial_scene
 from roigd.synth.camera import pixels_to_world
@@ -51,18 +52,6 @@ from roigd.viz import DrawnObject, draw_objects
 
 MAX_ATTEMPTS = 20
 """Scenes drawn per trial before giving up on finding a graspable target."""
-
-DEFAULT_OPENING_MARGIN = 0.01
-"""Metres the gripper opens beyond the predicted grasp width before it approaches."""
-
-DEFAULT_MIN_HEIGHT = 0.006
-"""Metres above the floor a grasp's centre must lie: the fingers stop 2 mm above it
-(``GripperConfig.floor_clearance``) and need a few millimetres of the object between them."""
-
-DEFAULT_MAX_BLOCKAGE = 0.005
-"""Metres a surface seen inside a finger's footprint may rise above the finger tips' target (a few
-millimetres of depth noise or of an edge the finger pushes aside). Chosen on multi-object trials
-of seeds 100, 200 and 300 among 0, 0.5, 1, 2 and 3 cm (see the README)."""
 
 TOUCHING_ATTEMPTS = 10
 """In ``multi`` runs, the first attempts of a trial require a target that touches another object."""
