@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+import pytest
+
 from roigd.cli.main import main
-from roigd.synth.verify import verify
+from roigd.data.vmrd import VMRDDataset
+from roigd.evaluation.predictions import Detection, ImagePredictions, ground_truth_predictions, write_predictions
+from roigd.synth.verify import NO_GRASP, NO_MATCH, OFF_OBJECTS, verify, verify_predictions
 
 
 def test_small_verify_run(small_set):
@@ -19,3 +24,58 @@ def test_verify_cli_json(small_set, capsys):
     assert main(["synth-verify", str(small_set), "--sample", "3", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["labels"] == 3 and 0.0 <= result["label_success"] <= 1.0
+
+
+def _write(path, preds):
+    write_predictions(path, preds)
+    return path
+
+
+def test_predicted_grasps_are_executed_on_the_object_under_them(small_set, tmp_path, capsys):
+    dataset = VMRDDataset(small_set)
+    labelled = [dataset.annotation(i) for i in range(len(dataset)) if dataset.annotation(i).grasps.shape[0]]
+    truth = {a.image_id: ground_truth_predictions(a, with_objects=False) for a in labelled}
+    report = verify_predictions(small_set, truth).to_dict()
+    assert report["images"] == len(labelled) and report["rectangle_accuracy"] == 1.0
+    assert report["lift_success"] >= 0.5
+    assert sum(row["images"] for row in report["by_category"].values()) == len(labelled)
+    # A grasp at the image corner lies on no object; an image without a prediction has no grasp.
+    first = labelled[0].image_id
+    corner = Detection(label=None, score=1.0, box=None, grasps=np.array([[1.0, 1.0, 30.0, 10.0, 0.0]]),
+                       grasp_scores=np.ones(1))
+    off = verify_predictions(small_set, {first: ImagePredictions(first, [corner])}).to_dict()
+    assert off["lift_success"] == 0.0 and off["outcomes"][OFF_OBJECTS] == 1
+    assert off["outcomes"][NO_GRASP] == len(labelled) - 1
+    path = _write(tmp_path / "truth.json", truth)
+    assert main(["synth-verify", str(small_set), "--predictions", str(path), "--split", "test", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    test_ids = [i for i in dataset.split_ids("test") if dataset.annotation(dataset.position(i)).grasps.shape[0]]
+    assert result["images"] == len(test_ids) and result["rectangle_accuracy"] == 1.0
+    assert main(["synth-verify", str(small_set), "--predictions", str(path)]) == 0
+    assert "wrong by the rectangle metric" in capsys.readouterr().out
+
+
+def test_a_detection_s_grasp_is_executed_on_the_object_its_box_found(small_set):
+    dataset = VMRDDataset(small_set)
+    labelled = [dataset.annotation(i) for i in range(len(dataset)) if dataset.annotation(i).grasps.shape[0]]
+    with_boxes = {a.image_id: ground_truth_predictions(a, with_objects=True) for a in labelled}
+    report = verify_predictions(small_set, with_boxes).to_dict()
+    assert report["rectangle_accuracy"] == 1.0 and report["lift_success"] >= 0.5
+    # The right object's grasp under a box that found no object: not executed, a failure.
+    first = labelled[0]
+    own = first.grasps_of(int(first.grasp_owner[0]))
+    lost = Detection(label=first.objects[0].name, score=1.0, box=np.array([0.0, 0.0, 5.0, 5.0]), grasps=own,
+                     grasp_scores=np.ones(own.shape[0]))
+    result = verify_predictions(small_set, {first.image_id: ImagePredictions(first.image_id, [lost])}).to_dict()
+    assert result["outcomes"][NO_MATCH] == 1 and result["by_category"]["(none)"]["rectangle_right"] == 1
+
+
+def test_bad_prediction_runs(small_set, tmp_path, capsys):
+    alien = _write(tmp_path / "alien.json", [ImagePredictions("no-such-image", [])])
+    assert main(["synth-verify", str(small_set), "--predictions", str(alien)]) == 2
+    err = capsys.readouterr().err
+    assert "alien.json" in err and "no-such-image" in err
+    assert main(["synth-verify", str(small_set), "--sample", "2", "--split", "test"]) == 2
+    assert "--split goes with --predictions" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["synth-verify", str(small_set), "--sample", "2", "--predictions", str(alien)])

@@ -14,9 +14,17 @@ def register(subparsers) -> None:
         "synth-verify", help="check synthetic grasp labels with a simulated gripper",
         description="Rebuild scenes of a `roigd synth` data set, execute K sampled labelled grasps (and K random "
                     "rectangles on the same objects as a control) with a simulated parallel-jaw gripper, and "
-                    "report the share that lifts its owner at least 10 cm without lifting another object.")
+                    "report the share that lifts its owner at least 10 cm without lifting another object. "
+                    "With --predictions, execute instead each image's top-1 predicted grasp (the one the "
+                    "rectangle metric judges) on the object its detection found (box IoU >= 0.5; without boxes: "
+                    "the object under the grasp's centre), and report how often it lifts that object beside "
+                    "the rectangle metric's verdict.")
     parser.add_argument("out", type=Path, metavar="OUT", help="a folder written by `roigd synth`")
-    parser.add_argument("--sample", type=int, required=True, metavar="K", help="labelled grasps to execute")
+    what = parser.add_mutually_exclusive_group(required=True)
+    what.add_argument("--sample", type=int, metavar="K", help="labelled grasps to execute")
+    what.add_argument("--predictions", type=Path, metavar="PRED.json",
+                      help="a predictions file of the data set (`roigd eval --predictions`)")
+    parser.add_argument("--split", metavar="S", help="with --predictions: the images judged (default: all)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(func=run)
@@ -27,6 +35,10 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.out.is_dir():
         raise UsageError(f"{args.out} is not a folder")
+    if args.predictions is not None:
+        return _run_predictions(args)
+    if args.split is not None:
+        raise UsageError("--split goes with --predictions")
     result = verify(args.out, args.sample, seed=args.seed).to_dict()
     if args.json:
         emit_json(result)
@@ -40,4 +52,31 @@ def run(args: argparse.Namespace) -> int:
              f"{100 * row['random_lifted'] / max(row['random'], 1):.0f}%")
             for name, row in result["by_category"].items()]
     print(format_table(["category", "labels", "labelled ok", "random ok"], rows))
+    return 0
+
+
+def _run_predictions(args: argparse.Namespace) -> int:
+    from roigd.evaluation.predictions import read_predictions
+    from roigd.synth.verify import verify_predictions
+
+    predictions = read_predictions(args.predictions)
+    result = verify_predictions(args.out, predictions, split=args.split, source=args.predictions).to_dict()
+    if args.json:
+        emit_json(result)
+        return 0
+
+    def percent(value: float) -> str:
+        return "-" if value != value else f"{100 * value:.1f}%"
+
+    print(f"top-1 predicted grasps of {args.predictions} on {result['images']} images of {args.out}")
+    print(format_table(["top-1 grasps", "lift their object"], [
+        ("all", percent(result["lift_success"])),
+        ("right by the rectangle metric", percent(result["lifted_when_rectangle_right"])),
+        ("wrong by the rectangle metric", percent(result["lifted_when_rectangle_wrong"])),
+    ]))
+    print(f"rectangle metric on the same images: {percent(result['rectangle_accuracy'])}")
+    print()
+    rows = [(name, row["images"], percent(row["lifted"] / row["images"]),
+             percent(row["rectangle_right"] / row["images"])) for name, row in result["by_category"].items()]
+    print(format_table(["object", "images", "lifted", "rectangle metric"], rows))
     return 0

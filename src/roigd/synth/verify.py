@@ -5,6 +5,13 @@ turned into gripper poses from the *written* depth image (millimetres) and the
 camera, exactly as a robot would, and executed with the simulated gripper.
 As a control, each sampled label is paired with a random rectangle on the same
 object (centre uniform on its visible mask, random angle, random opening).
+
+:func:`verify_predictions` executes instead each image's top-1 *predicted* grasp
+(the one the rectangle metric judges) on the object its detection found (or,
+for predictions without boxes, the object under the grasp's centre): a
+physical check beside the rectangle metric, which calls a grasp wrong when the
+labeller simply did not list it (a tape roll's wall holds many grasps, its
+labels a few).
 """
 
 from __future__ import annotations
@@ -21,6 +28,9 @@ import numpy as np
 
 from roigd.data.vmrd import VMRDDataset
 from roigd.errors import DataError, UsageError
+from roigd.evaluation.metrics import top1_correct
+from roigd.geometry import box_iou
+from roigd.evaluation.predictions import ImagePredictions
 from roigd.synth.gripper import Gripper, GripperConfig
 from roigd.synth.pose import grasp_to_pose
 from roigd.synth.scene import connect, rebuild_scene, settle
@@ -34,7 +44,7 @@ class Trial:
     image_id: str
     owner_index: int
     category: str
-    kind: str  # "label" or "random"
+    kind: str  # "label", "random" or "prediction"
     grasp: tuple[float, ...]
     success: bool
     reason: str
@@ -162,3 +172,152 @@ def _trial(gripper: Gripper, scene, data, cam, rect: np.ndarray, owner, position
     outcome = gripper.execute(pose.matrix, pose.width, bodies[pos], [b for k, b in enumerate(bodies) if k != pos])
     return Trial(data.image_id, owner.index, owner.name, kind, tuple(map(float, rect)), outcome.success,
                  _reason(outcome))
+
+
+OFF_OBJECTS = "centre off every object"
+NO_MATCH = "detection matches no object"
+NO_GRASP = "no grasp predicted"
+MATCH_IOU = 0.5
+"""Box IoU at which a detection is taken to have found a labelled object (as mAP counts it)."""
+
+
+@dataclass(frozen=True)
+class PredictionTrial:
+    """One image's top-1 predicted grasp, executed.
+
+    category: class of the object the grasp is executed on (None: no such
+    object, or no grasp). rectangle_right: the rectangle metric's verdict
+    against all the image's labelled grasps (as ``grasp_accuracy`` judges it).
+    """
+
+    image_id: str
+    category: str | None
+    grasp: tuple[float, ...] | None
+    rectangle_right: bool
+    success: bool
+    reason: str
+
+
+@dataclass
+class PredictionReport:
+    """Results of :func:`verify_predictions`."""
+
+    trials: list[PredictionTrial] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        """``images``, ``lift_success`` (share of top-1 grasps that lift their object and nothing
+        else), ``rectangle_accuracy`` (the rectangle metric's share on the same images),
+        ``lifted_when_rectangle_wrong`` / ``_right`` (lift share among the grasps the metric calls
+        wrong / right; NaN when there are none), ``outcomes`` and ``by_category``."""
+        def share(rows: list[bool]) -> float:
+            return float(np.mean(rows)) if rows else float("nan")
+
+        by_category: dict[str, dict] = defaultdict(lambda: {"images": 0, "lifted": 0, "rectangle_right": 0})
+        reasons: dict[str, int] = defaultdict(int)
+        for t in self.trials:
+            row = by_category[t.category or "(none)"]
+            row["images"] += 1
+            row["lifted"] += int(t.success)
+            row["rectangle_right"] += int(t.rectangle_right)
+            reasons[t.reason] += 1
+        return {
+            "images": len(self.trials),
+            "lift_success": share([t.success for t in self.trials]),
+            "rectangle_accuracy": share([t.rectangle_right for t in self.trials]),
+            "lifted_when_rectangle_wrong": share([t.success for t in self.trials if not t.rectangle_right]),
+            "lifted_when_rectangle_right": share([t.success for t in self.trials if t.rectangle_right]),
+            "outcomes": dict(reasons),
+            "by_category": {k: dict(v) for k, v in sorted(by_category.items())},
+        }
+
+
+def _object_under(grasp: np.ndarray, mask: np.ndarray) -> int:
+    """Object index (0: none) of the mask pixel at the grasp's centre."""
+    h, w = mask.shape
+    u, v = int(round(float(grasp[0]))), int(round(float(grasp[1])))
+    return int(mask[v, u]) if 0 <= u < w and 0 <= v < h else 0
+
+
+def _detected_object(box: np.ndarray, annotation) -> int:
+    """Object index (0: none) of the labelled object the box overlaps most, if by IoU >= MATCH_IOU."""
+    if not annotation.objects:
+        return 0
+    iou = box_iou(np.asarray(box, dtype=np.float64).reshape(1, 4), annotation.boxes)[0]
+    k = int(np.argmax(iou))
+    return annotation.objects[k].index if iou[k] >= MATCH_IOU else 0
+
+
+def verify_predictions(root: str | Path, predictions: dict[str, ImagePredictions], split: str | None = None,
+                       settle_steps: int = 60, source: str | Path | None = None) -> PredictionReport:
+    """Execute each image's top-1 predicted grasp on its object.
+
+    The top-1 grasp is the first grasp of the image's highest-scoring
+    detection. Its object is the labelled object that detection's box found
+    (IoU >= :data:`MATCH_IOU`), so a grasp on a neighbour fails, as a robot
+    asked for that object would; for detections without a box (single-object
+    or class-agnostic predictions) it is the object under the grasp's centre.
+    Success: that object lifted 10 cm and held, nothing else lifted.
+
+    root: a ``roigd synth`` folder; predictions: image id -> predictions (see
+    :func:`roigd.evaluation.predictions.read_predictions`); split: the images
+    judged (``ImageSets/Main/<split>.txt``; default all). Images without
+    labelled grasps are left out, as ``grasp_accuracy`` leaves them out; an
+    image without a predicted grasp counts as a failure. The gripper closes to
+    the predicted width as it does on labels (no opening margin). source:
+    the predictions file, named in the DataError raised for a predicted image
+    the data set does not hold.
+    """
+    import pybullet as p
+    from tqdm import tqdm
+
+    root = Path(root)
+    gripper_config = _gripper_config(root)
+    dataset = VMRDDataset(root)
+    for image_id in predictions:
+        try:
+            dataset.position(image_id)
+        except DataError:
+            raise DataError(source, f"image {image_id!r} is not in the data set at {root}") from None
+    ids = dataset.split_ids(split) if split else list(dataset.ids)
+    positions = [i for i in map(dataset.position, ids) if dataset.annotation(i).grasps.shape[0]]
+    report = PredictionReport()
+    client = connect()
+    texture_dir = Path(tempfile.mkdtemp(prefix="roigd-verify-"))
+    try:
+        for i in tqdm(positions, unit="img", desc="synth-verify", file=sys.stderr):
+            report.trials.append(_prediction_trial(client, root, dataset, i, predictions, gripper_config,
+                                                   texture_dir, settle_steps))
+    finally:
+        p.disconnect(client)
+        shutil.rmtree(texture_dir, ignore_errors=True)
+    return report
+
+
+def _prediction_trial(client: int, root: Path, dataset: VMRDDataset, i: int,
+                      predictions: dict[str, ImagePredictions], gripper_config: GripperConfig,
+                      texture_dir: Path, settle_steps: int) -> PredictionTrial:
+    annotation = dataset.annotation(i)
+    pred = predictions.get(annotation.image_id)
+    best = pred.best() if pred is not None else None
+    grasp = best.top_grasp if best is not None else None
+    if grasp is None:
+        return PredictionTrial(annotation.image_id, None, None, False, False, NO_GRASP)
+    right = top1_correct(grasp, annotation.grasps)
+    data = dataset[i]
+    if data.mask is None:
+        raise DataError(root / "Masks", f"image {data.image_id!r} has no instance mask")
+    if best.box is not None:
+        index, missing = _detected_object(best.box, annotation), NO_MATCH
+    else:
+        index, missing = _object_under(grasp, data.mask), OFF_OBJECTS
+    owner = next((o for o in data.objects if o.index == index), None) if index else None
+    if owner is None:
+        return PredictionTrial(data.image_id, None, tuple(map(float, grasp)), right, False, missing)
+    record = read_scene_record(root, data.image_id)
+    scene = rebuild_scene(client, record, texture_dir)
+    settle(client, [o.body for o in scene.objects], settle_steps)
+    gripper = Gripper.create(client, gripper_config)
+    position_of = {item["index"]: pos for pos, item in enumerate(record["objects"]) if item["index"]}
+    trial = _trial(gripper, scene, data, scene.camera, np.asarray(grasp, dtype=np.float64), owner, position_of,
+                   "prediction")
+    return PredictionTrial(data.image_id, owner.name, trial.grasp, right, trial.success, trial.reason)
