@@ -30,10 +30,11 @@ from roigd.data.vmrd import VMRDDataset
 from roigd.errors import DataError, UsageError
 from roigd.evaluation.metrics import top1_correct
 from roigd.geometry import box_iou
+from roigd.records import Annotation
 from roigd.evaluation.predictions import ImagePredictions
 from roigd.synth.gripper import Gripper, GripperConfig
 from roigd.synth.pose import grasp_to_pose
-from roigd.synth.scene import connect, rebuild_scene, settle
+from roigd.synth.scene import Scene, connect, rebuild_scene, settle
 from roigd.synth.writer import META_FILE, read_scene_record
 
 
@@ -138,12 +139,9 @@ def verify(root: str | Path, sample: int, seed: int = 0, settle_steps: int = 60)
     try:
         for i, grasp_rows in by_scene.items():
             data = dataset[i]
-            record = read_scene_record(root, data.image_id)
-            scene = rebuild_scene(client, record, texture_dir)
-            settle(client, [o.body for o in scene.objects], settle_steps)
-            gripper = Gripper.create(client, gripper_config)
+            scene, gripper, position_of = _stage(client, root, data.image_id, gripper_config, texture_dir,
+                                                 settle_steps)
             state = p.saveState(physicsClientId=client)
-            position_of = {item["index"]: pos for pos, item in enumerate(record["objects"]) if item["index"]}
             cam = scene.camera
             for g in grasp_rows:
                 owner = data.objects[int(data.grasp_owner[g])]
@@ -160,6 +158,16 @@ def verify(root: str | Path, sample: int, seed: int = 0, settle_steps: int = 60)
         p.disconnect(client)
         shutil.rmtree(texture_dir, ignore_errors=True)
     return report
+
+
+def _stage(client: int, root: Path, image_id: str, gripper_config: GripperConfig, texture_dir: Path,
+           settle_steps: int) -> tuple[Scene, Gripper, dict[int, int]]:
+    """Rebuild and settle an image's scene and add the gripper; also object index -> scene position."""
+    record = read_scene_record(root, image_id)
+    scene = rebuild_scene(client, record, texture_dir)
+    settle(client, [o.body for o in scene.objects], settle_steps)
+    gripper = Gripper.create(client, gripper_config)
+    return scene, gripper, {item["index"]: pos for pos, item in enumerate(record["objects"]) if item["index"]}
 
 
 def _trial(gripper: Gripper, scene, data, cam, rect: np.ndarray, owner, position_of: dict, kind: str) -> Trial:
@@ -238,7 +246,7 @@ def _object_under(grasp: np.ndarray, mask: np.ndarray) -> int:
     return int(mask[v, u]) if 0 <= u < w and 0 <= v < h else 0
 
 
-def _detected_object(box: np.ndarray, annotation) -> int:
+def _detected_object(box: np.ndarray, annotation: Annotation) -> int:
     """Object index (0: none) of the labelled object the box overlaps most, if by IoU >= MATCH_IOU."""
     if not annotation.objects:
         return 0
@@ -313,11 +321,7 @@ def _prediction_trial(client: int, root: Path, dataset: VMRDDataset, i: int,
     owner = next((o for o in data.objects if o.index == index), None) if index else None
     if owner is None:
         return PredictionTrial(data.image_id, None, tuple(map(float, grasp)), right, False, missing)
-    record = read_scene_record(root, data.image_id)
-    scene = rebuild_scene(client, record, texture_dir)
-    settle(client, [o.body for o in scene.objects], settle_steps)
-    gripper = Gripper.create(client, gripper_config)
-    position_of = {item["index"]: pos for pos, item in enumerate(record["objects"]) if item["index"]}
+    scene, gripper, position_of = _stage(client, root, data.image_id, gripper_config, texture_dir, settle_steps)
     trial = _trial(gripper, scene, data, scene.camera, np.asarray(grasp, dtype=np.float64), owner, position_of,
                    "prediction")
     return PredictionTrial(data.image_id, owner.name, trial.grasp, right, trial.success, trial.reason)
