@@ -25,7 +25,7 @@ def register(subparsers) -> None:
     what.add_argument("--predictions", type=Path, metavar="PRED.json",
                       help="a predictions file of the data set (`roigd eval --predictions`)")
     parser.add_argument("--split", metavar="S", help="with --predictions: the images judged (default: all)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the sampling of --sample (default 0)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(func=run)
 
