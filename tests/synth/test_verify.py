@@ -26,6 +26,12 @@ def test_verify_cli_json(small_set, capsys):
     assert result["labels"] == 3 and 0.0 <= result["label_success"] <= 1.0
 
 
+def _labelled_as_predictions(annotation, with_objects):
+    """The image's ground truth as predictions, objects without grasps left out (so the top-1 grasp is a label)."""
+    truth = ground_truth_predictions(annotation, with_objects=with_objects)
+    return ImagePredictions(annotation.image_id, [d for d in truth.detections if d.grasps.shape[0]])
+
+
 def _write(path, preds):
     write_predictions(path, preds)
     return path
@@ -34,7 +40,7 @@ def _write(path, preds):
 def test_predicted_grasps_are_executed_on_the_object_under_them(small_set, tmp_path, capsys):
     dataset = VMRDDataset(small_set)
     labelled = [dataset.annotation(i) for i in range(len(dataset)) if dataset.annotation(i).grasps.shape[0]]
-    truth = {a.image_id: ground_truth_predictions(a, with_objects=False) for a in labelled}
+    truth = {a.image_id: _labelled_as_predictions(a, with_objects=False) for a in labelled}
     report = verify_predictions(small_set, truth).to_dict()
     assert report["images"] == len(labelled) and report["rectangle_accuracy"] == 1.0
     assert report["lift_success"] >= 0.5
@@ -58,7 +64,7 @@ def test_predicted_grasps_are_executed_on_the_object_under_them(small_set, tmp_p
 def test_a_detection_s_grasp_is_executed_on_the_object_its_box_found(small_set):
     dataset = VMRDDataset(small_set)
     labelled = [dataset.annotation(i) for i in range(len(dataset)) if dataset.annotation(i).grasps.shape[0]]
-    with_boxes = {a.image_id: ground_truth_predictions(a, with_objects=True) for a in labelled}
+    with_boxes = {a.image_id: _labelled_as_predictions(a, with_objects=True) for a in labelled}
     report = verify_predictions(small_set, with_boxes).to_dict()
     assert report["rectangle_accuracy"] == 1.0 and report["lift_success"] >= 0.5
     # The right object's grasp under a box that found no object: not executed, a failure.

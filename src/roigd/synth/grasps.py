@@ -61,6 +61,11 @@ class LabelConfig:
         when the object has enough such pixels; farther pixels are drawn more often.
     minor_axis_share, minor_axis_spread: share of candidate angles drawn
         around the object's narrowest horizontal direction, and their spread (degrees).
+    local_axis_share: share of candidate angles drawn (with the same spread)
+        around the direction across the mask's local thickness at the
+        candidate's centre (towards the nearest pixel off the mask):
+        the radial direction on a tape roll's wall, where the object's
+        narrowest direction means nothing. The rest are uniform.
     heights, lateral: ray levels along the fingers and ray rows across the jaw.
     max_contact_angle: largest angle (degrees) between the closing direction
         and the surface normal where each finger first touches (antipodal test).
@@ -80,7 +85,8 @@ class LabelConfig:
     max_contact_angle: float = 25.0
     edge_pixels: float = 3.0
     span_tolerance: float = 0.004
-    minor_axis_share: float = 0.6
+    minor_axis_share: float = 0.4
+    local_axis_share: float = 0.3
     minor_axis_spread: float = 20.0
 
 
@@ -308,7 +314,7 @@ def _label_object(client: int, view: _View, body: int, rng: np.random.Generator,
     pixels = np.stack([us, vs], axis=1).astype(np.float64)
     v0, u0 = max(vs.min() - 1, 0), max(us.min() - 1, 0)
     crop = view.seg[v0:vs.max() + 2, u0:us.max() + 2] == body
-    weights = distance_transform_edt(crop)[vs - v0, us - u0]
+    weights, across = edge_distance_and_direction(crop, us - u0, vs - v0)
     weights = np.where(weights >= cfg.edge_pixels, weights, 0.0) if (weights >= cfg.edge_pixels).sum() \
         >= cfg.min_pixels // 2 else np.ones(us.size)
     weights = weights / weights.sum()
@@ -319,7 +325,7 @@ def _label_object(client: int, view: _View, body: int, rng: np.random.Generator,
         if not kept and attempt >= cfg.give_up_after:
             break
         centre = pixels[k]
-        theta = _candidate_angle(points[k], minor, centre, view, rng, cfg)
+        theta = _candidate_angle(points[k], minor, across[k], view, rng, cfg)
         if kept and _near_duplicate(centre, theta, np.stack(kept), cfg):
             continue
         rect = _try_candidate(client, view, body, pixels, points[:, 2], centre, theta, probes, bodies, cfg)
@@ -328,6 +334,15 @@ def _label_object(client: int, view: _View, body: int, rng: np.random.Generator,
             if len(kept) >= cfg.max_per_object:
                 break
     return np.stack(kept) if kept else np.zeros((0, 5))
+
+
+def edge_distance_and_direction(mask: np.ndarray, us: np.ndarray, vs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For the mask pixels (us, vs): distance (pixels) to the nearest pixel off the mask, and the
+    image direction (du, dv) towards it, (P,) and (P, 2): across the mask's local thickness, on
+    its medial axis too (a tape roll's wall: the radial direction). ``mask`` needs a pixel off it."""
+    distance, (nv, nu) = distance_transform_edt(mask, return_indices=True)
+    direction = np.stack([nu[vs, us] - us, nv[vs, us] - vs], axis=1).astype(np.float64)
+    return distance[vs, us], direction
 
 
 def _minor_axis(points: np.ndarray) -> np.ndarray:
@@ -339,13 +354,18 @@ def _minor_axis(points: np.ndarray) -> np.ndarray:
     return np.array([vectors[0, 0], vectors[1, 0], 0.0])
 
 
-def _candidate_angle(point: np.ndarray, minor: np.ndarray, centre: np.ndarray, view: _View,
+def _candidate_angle(point: np.ndarray, minor: np.ndarray, across: np.ndarray, view: _View,
                      rng: np.random.Generator, cfg: LabelConfig) -> float:
-    """Image angle (degrees) of a candidate: mostly near the object's minor axis, else uniform."""
-    if rng.uniform() >= cfg.minor_axis_share:
+    """Image angle (degrees) of a candidate: near the object's minor axis, near the direction
+    across the mask at the candidate (``across``, (2,) image (du, dv)), or uniform."""
+    draw = rng.uniform()
+    if draw < cfg.minor_axis_share:
+        uv, _ = world_to_pixels(np.stack([point, point + 0.01 * minor]), view.K, view.cam_to_world)
+        d = uv[1] - uv[0]
+    elif draw < cfg.minor_axis_share + cfg.local_axis_share and np.hypot(*across) > 1e-6:
+        d = across
+    else:
         return float(rng.uniform(-90.0, 90.0))
-    uv, _ = world_to_pixels(np.stack([point, point + 0.01 * minor]), view.K, view.cam_to_world)
-    d = uv[1] - uv[0]
     theta = -np.rad2deg(np.arctan2(d[1], d[0])) + rng.normal(0.0, cfg.minor_axis_spread)
     return float(np.mod(theta + 90.0, 180.0) - 90.0)
 
