@@ -28,6 +28,11 @@ def emit_json(obj: dict) -> None:
     sys.stdout.flush()
 
 
+def percent(share: float) -> str:
+    """A share in [0, 1] as a percentage with one decimal, ``-`` when it is NaN (nothing to count)."""
+    return "-" if not math.isfinite(share) else f"{100 * share:.1f}%"
+
+
 def format_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     """A plain-text table with aligned columns; floats printed with 4 digits."""
     def cell(v: Any) -> str:

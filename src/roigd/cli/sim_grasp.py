@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from roigd.cli.args import add_checkpoint_arg
-from roigd.cli.output import emit_json, format_table
+from roigd.cli.output import emit_json, format_table, percent
 from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_MIN_HEIGHT, DEFAULT_OPENING_MARGIN
 
 
@@ -73,10 +73,10 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         emit_json(summary)
         return 0
-    rows = [(name, row["trials"], _percent(row["prediction_success"]), _percent(row["grasp_success"]))
+    rows = [(name, row["trials"], percent(row["prediction_success"]), percent(row["grasp_success"]))
             for name, row in summary["by_class"].items()]
-    rows.append(("total", summary["trials"], _percent(summary["prediction_success"]),
-                 _percent(summary["grasp_success"])))
+    rows.append(("total", summary["trials"], percent(summary["prediction_success"]),
+                 percent(summary["grasp_success"])))
     print(f"sim-grasp: {summary['scenes']} scenes, {summary['mode']}, seed {summary['seed']}")
     print(format_table(["target", "trials", "prediction success", "grasp success"], rows))
     print("outcomes: " + ", ".join(f"{k} {v}" for k, v in summary["outcomes"].items()))
@@ -90,5 +90,3 @@ def _given(args: argparse.Namespace, *names: str) -> dict:
     return {name: getattr(args, name) for name in names if getattr(args, name) is not None}
 
 
-def _percent(share: float) -> str:
-    return f"{100 * share:.1f}%"

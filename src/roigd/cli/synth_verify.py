@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from roigd.cli.output import emit_json, format_table
+from roigd.cli.output import emit_json, format_table, percent
 from roigd.errors import UsageError
 
 
@@ -44,8 +44,8 @@ def run(args: argparse.Namespace) -> int:
         emit_json(result)
         return 0
     print(format_table(["grasps", "executed", "lift their owner"], [
-        ("labelled", result["labels"], f"{100 * result['label_success']:.1f}%"),
-        ("random on the object", result["random"], f"{100 * result['random_success']:.1f}%"),
+        ("labelled", result["labels"], percent(result["label_success"])),
+        ("random on the object", result["random"], percent(result["random_success"])),
     ]))
     print()
     rows = [(name, row["label"], f"{100 * row['label_lifted'] / max(row['label'], 1):.0f}%",
@@ -64,9 +64,6 @@ def _run_predictions(args: argparse.Namespace) -> int:
     if args.json:
         emit_json(result)
         return 0
-
-    def percent(value: float) -> str:
-        return "-" if value != value else f"{100 * value:.1f}%"
 
     print(f"top-1 predicted grasps of {args.predictions} on {result['images']} images of {args.out}")
     print(format_table(["top-1 grasps", "lift their object"], [

@@ -153,6 +153,12 @@ class ImagePredictions:
             return None
         return max(self.detections, key=lambda d: d.score)
 
+    @property
+    def top_grasp(self) -> np.ndarray | None:
+        """(5,) the image's top-1 grasp (the first grasp of its best detection), or None."""
+        best = self.best()
+        return best.top_grasp if best is not None else None
+
     def to_json_dict(self) -> dict[str, Any]:
         """The image's entry in a predictions file."""
         return {"image": self.image_id, "detections": [d.to_json_dict() for d in self.detections]}

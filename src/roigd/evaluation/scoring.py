@@ -101,8 +101,9 @@ def has_label_or_box(predictions: Mapping[str, ImagePredictions]) -> bool:
     return any(d.label is not None or d.box is not None for p in predictions.values() for d in p.detections)
 
 
-def _check_ids(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
-               source: str | Path | None) -> None:
+def check_prediction_ids(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
+                         source: str | Path | None) -> None:
+    """DataError naming ``source`` (the predictions file) for a predicted image ``dataset`` lacks."""
     for image_id in predictions:
         try:
             dataset.position(image_id)
@@ -113,8 +114,7 @@ def _check_ids(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions
 
 def _top_grasp(pred: ImagePredictions | None) -> np.ndarray:
     """(5,) the image's top-1 grasp, NaN when it has none."""
-    best = pred.best() if pred is not None else None
-    grasp = best.top_grasp if best is not None else None
+    grasp = pred.top_grasp if pred is not None else None
     return np.full(5, np.nan) if grasp is None else grasp
 
 
@@ -234,7 +234,7 @@ def score(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
     Raises DataError for a predicted image id the data set does not hold,
     and for detections without label or box when objects are scored.
     """
-    _check_ids(dataset, predictions, source)
+    check_prediction_ids(dataset, predictions, source)
     ids = list(dataset.ids if split_ids is None else split_ids)
     repeated = [image_id for image_id, n in Counter(ids).items() if n > 1]
     if repeated:

@@ -29,9 +29,10 @@ import numpy as np
 from roigd.data.vmrd import VMRDDataset
 from roigd.errors import DataError, UsageError
 from roigd.evaluation.metrics import top1_correct
+from roigd.evaluation.predictions import ImagePredictions
+from roigd.evaluation.scoring import check_prediction_ids
 from roigd.geometry import box_iou
 from roigd.records import Annotation
-from roigd.evaluation.predictions import ImagePredictions
 from roigd.synth.gripper import Gripper, GripperConfig
 from roigd.synth.pose import grasp_to_pose
 from roigd.synth.scene import Scene, connect, rebuild_scene, settle
@@ -281,19 +282,20 @@ def verify_predictions(root: str | Path, predictions: dict[str, ImagePredictions
     root = Path(root)
     gripper_config = _gripper_config(root)
     dataset = VMRDDataset(root)
-    for image_id in predictions:
-        try:
-            dataset.position(image_id)
-        except DataError:
-            raise DataError(source, f"image {image_id!r} is not in the data set at {root}") from None
+    check_prediction_ids(dataset, predictions, source)
     ids = dataset.split_ids(split) if split else list(dataset.ids)
-    positions = [i for i in map(dataset.position, ids) if dataset.annotation(i).grasps.shape[0]]
+    judged: list[tuple[int, Annotation]] = []  # read once: the filter and the trial need the annotation
+    for i in map(dataset.position, ids):
+        annotation = dataset.annotation(i)
+        if annotation.grasps.shape[0]:
+            judged.append((i, annotation))
     report = PredictionReport()
     client = connect()
     texture_dir = Path(tempfile.mkdtemp(prefix="roigd-verify-"))
     try:
-        for i in tqdm(positions, unit="img", desc="synth-verify", file=sys.stderr):
-            report.trials.append(_prediction_trial(client, root, dataset, i, predictions, gripper_config,
+        for i, annotation in tqdm(judged, unit="img", desc="synth-verify", file=sys.stderr):
+            report.trials.append(_prediction_trial(client, root, dataset, i, annotation,
+                                                   predictions.get(annotation.image_id), gripper_config,
                                                    texture_dir, settle_steps))
     finally:
         p.disconnect(client)
@@ -301,21 +303,19 @@ def verify_predictions(root: str | Path, predictions: dict[str, ImagePredictions
     return report
 
 
-def _prediction_trial(client: int, root: Path, dataset: VMRDDataset, i: int,
-                      predictions: dict[str, ImagePredictions], gripper_config: GripperConfig,
+def _prediction_trial(client: int, root: Path, dataset: VMRDDataset, i: int, annotation: Annotation,
+                      pred: ImagePredictions | None, gripper_config: GripperConfig,
                       texture_dir: Path, settle_steps: int) -> PredictionTrial:
-    annotation = dataset.annotation(i)
-    pred = predictions.get(annotation.image_id)
-    best = pred.best() if pred is not None else None
-    grasp = best.top_grasp if best is not None else None
+    grasp = pred.top_grasp if pred is not None else None
     if grasp is None:
         return PredictionTrial(annotation.image_id, None, None, False, False, NO_GRASP)
     right = top1_correct(grasp, annotation.grasps)
     data = dataset[i]
     if data.mask is None:
         raise DataError(root / "Masks", f"image {data.image_id!r} has no instance mask")
-    if best.box is not None:
-        index, missing = _detected_object(best.box, annotation), NO_MATCH
+    box = pred.best().box
+    if box is not None:
+        index, missing = _detected_object(box, annotation), NO_MATCH
     else:
         index, missing = _object_under(grasp, data.mask), OFF_OBJECTS
     owner = next((o for o in data.objects if o.index == index), None) if index else None
