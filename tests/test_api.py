@@ -135,6 +135,16 @@ def test_grasp_for_by_score_takes_the_best_scored_grasp_above_the_threshold():
         result.grasp_for("mug", rule="nearest")
 
 
+def test_grasp_for_leaves_out_objects_below_the_object_score_bound():
+    mug = _obj("mug", 0.9, [0, 0, 100, 100], [[50, 50, 20, 10, 0]], [0.8])
+    ball = _obj("ball", 0.4, [0, 0, 10, 10], [[5, 5, 4, 4, 0]], [0.9])
+    result = DetectionResult(objects=[mug, ball], image=np.zeros((100, 100, 3), np.uint8), depth=None,
+                             class_names=NAMES)
+    assert result.grasp_for("ball", min_object_score=0.5, fallback=True) is None
+    assert result.grasp_for("ball", min_object_score=0.4).obj is ball  # the bound is inclusive
+    assert result.grasp_for("mug", min_object_score=0.5).obj is mug
+
+
 def test_detector_is_exported_at_the_top_level() -> None:
     import roigd
 

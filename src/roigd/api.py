@@ -114,7 +114,8 @@ class DetectionResult:
         return [o for o in self.objects if (o.name or AGNOSTIC_NAME) == name]
 
     def grasp_for(self, name: str, min_score: float = GRASP_SCORE_THRESHOLD,
-                  fallback: bool = False, rule: str = "centre") -> GraspChoice | None:
+                  fallback: bool = False, rule: str = "centre",
+                  min_object_score: float = 0.0) -> GraspChoice | None:
         """The grasp to execute on the object of class ``name``, chosen as the paper does.
 
         Of the best-scored object of that class, among its grasps with score
@@ -130,11 +131,14 @@ class DetectionResult:
         3:1 hard-negative mining and little data scores its grasps near the
         mined base rate (0.25) even when it ranks them well, so the paper's
         0.5 assumes a confident, well-trained classifier.
+
+        ``min_object_score`` (0-1) leaves out detections scored below it, as
+        if they had not been made (``roigd predict --min-score``).
         """
         check_class_name(name, self.class_names)
         if rule not in GRASP_RULES:
             raise UsageError(f"unknown grasp rule {rule!r}; choose one of {', '.join(GRASP_RULES)}")
-        candidates = self.objects_named(name)
+        candidates = [o for o in self.objects_named(name) if o.score >= min_object_score]
         if not candidates:
             return None
         obj = candidates[0]

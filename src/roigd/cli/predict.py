@@ -123,12 +123,9 @@ def target_record(result: DetectionResult, name: str, min_score: float, depth: n
 
     depth, intrinsics: both or neither; with them the chosen grasp's pose is added.
     """
-    from dataclasses import replace
-
     from roigd.robot.pose import grasp_pose_dict
 
-    confident = replace(result, objects=[o for o in result.objects if o.score >= min_score])
-    choice = confident.grasp_for(name, fallback=True)
+    choice = result.grasp_for(name, fallback=True, min_object_score=min_score)
     if choice is None:
         return None
     record = {"class": name, "detection": next(i for i, o in enumerate(result.objects) if o is choice.obj),
