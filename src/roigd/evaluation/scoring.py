@@ -40,8 +40,9 @@ from tqdm import tqdm
 
 from roigd.data.base import GraspDataset
 from roigd.errors import DataError
+from roigd.evaluation.bootstrap import JudgedImages
 from roigd.evaluation.metrics import (Detections, GroundTruth, accuracy, evaluate_detections,
-                                      grouped_rectangle_metric, match_detections)
+                                      grouped_rectangle_metric, judge_detections, match_detections)
 from roigd.evaluation.predictions import Detection, ImagePredictions
 from roigd.records import Annotation
 
@@ -223,6 +224,21 @@ def found_objects(annotations: Sequence[Annotation], ids: Sequence[str],
     return found
 
 
+def _scored_images(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
+                   split_ids: Sequence[str] | None, source: str | Path | None,
+                   progress: bool) -> tuple[list[str], list[Annotation]]:
+    """The ids to score and their annotations, after the checks of :func:`score`."""
+    check_prediction_ids(dataset, predictions, source)
+    ids = list(dataset.ids if split_ids is None else split_ids)
+    repeated = [image_id for image_id, n in Counter(ids).items() if n > 1]
+    if repeated:
+        raise DataError(dataset.root, f"image {repeated[0]!r} is listed twice in the images to score")
+    positions = [dataset.position(image_id) for image_id in ids]
+    bar = tqdm(positions, desc="reading annotations", unit="img", file=sys.stderr,
+               disable=None if progress else True)
+    return ids, [dataset.annotation(pos) for pos in bar]
+
+
 def score(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
           split_ids: Sequence[str] | None = None, *, source: str | Path | None = None,
           progress: bool = False) -> ScoreResult:
@@ -234,18 +250,31 @@ def score(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
     Raises DataError for a predicted image id the data set does not hold,
     and for detections without label or box when objects are scored.
     """
-    check_prediction_ids(dataset, predictions, source)
-    ids = list(dataset.ids if split_ids is None else split_ids)
-    repeated = [image_id for image_id, n in Counter(ids).items() if n > 1]
-    if repeated:
-        raise DataError(dataset.root, f"image {repeated[0]!r} is listed twice in the images to score")
-    positions = [dataset.position(image_id) for image_id in ids]
-    bar = tqdm(positions, desc="reading annotations", unit="img", file=sys.stderr,
-               disable=None if progress else True)
-    annotations = [dataset.annotation(pos) for pos in bar]
+    ids, annotations = _scored_images(dataset, predictions, split_ids, source, progress)
     per_image = _top1(annotations, ids, predictions)
     grasp_accuracy = accuracy(per_image.values())
     if not has_label_or_box(predictions):
         return ScoreResult(grasp_accuracy=grasp_accuracy, per_image=per_image, images=len(ids))
     return ScoreResult(grasp_accuracy=grasp_accuracy, per_image=per_image, images=len(ids),
                        **_object_scores(annotations, ids, predictions, source))
+
+
+def judge(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
+          split_ids: Sequence[str] | None = None, *, source: str | Path | None = None,
+          progress: bool = False) -> JudgedImages:
+    """Every detection and every image's top-1 grasp of ``predictions`` judged once, for
+    :func:`roigd.evaluation.bootstrap.paired_bootstrap` (same checks and rules as :func:`score`)."""
+    ids, annotations = _scored_images(dataset, predictions, split_ids, source, progress)
+    per_image = _top1(annotations, ids, predictions)
+    top1 = np.array([float(per_image[i]) if i in per_image else np.nan for i in ids])
+    if not has_label_or_box(predictions):
+        none, no = np.zeros(0, np.int64), np.zeros(0, bool)
+        return JudgedImages(0, none, none, np.zeros(0), no, no, no, none, none, no, top1, multi_object=False)
+    class_ids = _class_ids(annotations, predictions)
+    truth = _ground_truth(annotations, class_ids)
+    dets = _detections(ids, predictions, class_ids, source)
+    judged = judge_detections(dets, truth)
+    return JudgedImages(n_classes=len(class_ids), det_image=dets.image, det_label=dets.labels,
+                        det_score=dets.scores, object_tp=judged.object_tp, grasp_tp=judged.grasp_tp,
+                        grasp_counted=judged.grasp_counted, gt_image=truth.image, gt_label=truth.labels,
+                        gt_has_grasps=truth.has_grasps, top1=top1)

@@ -1,0 +1,151 @@
+"""Paired bootstrap over images: how sure is a difference between two predictions files?
+
+A test set of a few hundred scenes is one draw of scenes; another draw moves
+mAP with grasp by several points (docs in the README). Resampling the images
+with replacement, and scoring both files on the *same* resample, gives the
+spread of the difference that comes from the choice of scenes alone.
+
+Each detection is judged once (:func:`roigd.evaluation.scoring.judge`:
+matching and the rectangle metric never look beyond an image), so a resample
+only repeats rows: an image drawn m times contributes m copies of its
+detections and of its ground truth. With every image drawn once the numbers
+are exactly those of ``roigd score``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from roigd.evaluation.metrics import average_precision
+
+METRICS = ("map_grasp", "map_object", "found_grasp_accuracy", "grasp_accuracy")
+"""The numbers compared, named as in ``roigd score --json``."""
+
+
+@dataclass(frozen=True)
+class JudgedImages:
+    """The judged outcome of one predictions file on I images, as flat arrays.
+
+    n_classes: class ids are 0..n_classes-1.
+    det_image, det_label, det_score: (D,) image number, class id, score of each detection.
+    object_tp, grasp_tp: (D,) bool, true positive for object mAP / mAP with grasp.
+    grasp_counted: (D,) bool, False for detections on an object without grasps.
+    gt_image, gt_label: (N,) image number and class id of each ground-truth object.
+    gt_has_grasps: (N,) bool.
+    top1: (I,) float, 1.0 / 0.0 for the top-1 grasp right / wrong, NaN for an
+        image without ground-truth grasps (not judged).
+    multi_object: False when the file has no labels or boxes (only ``grasp_accuracy`` applies).
+    """
+
+    n_classes: int
+    det_image: np.ndarray
+    det_label: np.ndarray
+    det_score: np.ndarray
+    object_tp: np.ndarray
+    grasp_tp: np.ndarray
+    grasp_counted: np.ndarray
+    gt_image: np.ndarray
+    gt_label: np.ndarray
+    gt_has_grasps: np.ndarray
+    top1: np.ndarray
+    multi_object: bool = True
+
+    @property
+    def images(self) -> int:
+        return int(self.top1.shape[0])
+
+
+def _weighted_ap(rows: np.ndarray, weights: np.ndarray, scores: np.ndarray, tp: np.ndarray, n_gt: int) -> float:
+    repeated = np.repeat(rows, weights[rows])
+    return average_precision(scores[repeated], tp[repeated], n_gt)
+
+
+def _nanmean(values: list[float]) -> float:
+    finite = [v for v in values if np.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
+
+
+def resampled_metrics(judged: JudgedImages, counts: np.ndarray) -> dict[str, float]:
+    """The metrics of :data:`METRICS` with image i counted ``counts[i]`` times ((I,) int >= 0)."""
+    counts = np.asarray(counts, dtype=np.int64)
+    judged_images = np.isfinite(judged.top1)
+    weight = counts[judged_images]
+    out = {"grasp_accuracy": float(np.sum(judged.top1[judged_images] * weight) / weight.sum())
+           if weight.sum() else float("nan")}
+    if not judged.multi_object:
+        return out
+    det_w = counts[judged.det_image]
+    gt_w = counts[judged.gt_image]
+    ap, ap_grasp = [], []
+    for c in range(judged.n_classes):
+        rows = np.nonzero(judged.det_label == c)[0]
+        of_class = judged.gt_label == c
+        n_gt = int(gt_w[of_class].sum())
+        n_gt_grasp = int(gt_w[of_class & judged.gt_has_grasps].sum())
+        ap.append(_weighted_ap(rows, det_w, judged.det_score, judged.object_tp, n_gt))
+        kept = rows[judged.grasp_counted[rows]]
+        ap_grasp.append(_weighted_ap(kept, det_w, judged.det_score, judged.grasp_tp, n_gt_grasp))
+    found = judged.object_tp & judged.grasp_counted
+    n_found = det_w[found].sum()
+    out.update(map_grasp=_nanmean(ap_grasp), map_object=_nanmean(ap),
+               found_grasp_accuracy=float(det_w[found & judged.grasp_tp].sum() / n_found) if n_found else float("nan"))
+    return out
+
+
+@dataclass(frozen=True)
+class Difference:
+    """One metric of two files A and B on the same images; ``low``/``high``: the
+    2.5th / 97.5th percentile of B - A over the resamples; ``b_better``: the share
+    of resamples where B - A > 0."""
+
+    a: float
+    b: float
+    low: float
+    high: float
+    b_better: float
+
+    @property
+    def difference(self) -> float:
+        return self.b - self.a
+
+    def to_dict(self) -> dict[str, float]:
+        return {"a": self.a, "b": self.b, "difference": self.difference, "low": self.low, "high": self.high,
+                "b_better": self.b_better}
+
+
+def paired_bootstrap(a: JudgedImages, b: JudgedImages, resamples: int = 1000, seed: int = 0,
+                     progress: Callable[[int], object] | None = None) -> dict[str, Difference]:
+    """B against A on the same I images, each resample drawing I images with replacement.
+
+    Returns metric name -> Difference for the metrics both files have (all of
+    :data:`METRICS` when both score objects, else ``grasp_accuracy``).
+    progress: called with 1 after each resample (a tqdm bar's ``update``).
+    Raises ValueError when the two were judged on different numbers of images.
+    """
+    if a.images != b.images:
+        raise ValueError(f"the two files were judged on {a.images} and {b.images} images")
+    if resamples < 1:
+        raise ValueError(f"resamples must be at least 1, got {resamples}")
+    names = METRICS if a.multi_object and b.multi_object else ("grasp_accuracy",)
+    ones = np.ones(a.images, dtype=np.int64)
+    base_a, base_b = resampled_metrics(a, ones), resampled_metrics(b, ones)
+    rng = np.random.default_rng(seed)
+    diffs = {name: [] for name in names}
+    for _ in range(resamples):
+        counts = np.bincount(rng.integers(0, a.images, a.images), minlength=a.images)
+        ra, rb = resampled_metrics(a, counts), resampled_metrics(b, counts)
+        for name in names:
+            diffs[name].append(rb[name] - ra[name])
+        if progress is not None:
+            progress(1)
+    out = {}
+    for name in names:
+        d = np.asarray(diffs[name])
+        d = d[np.isfinite(d)]
+        low, high = (np.percentile(d, [2.5, 97.5]) if d.size else (float("nan"), float("nan")))
+        out[name] = Difference(a=base_a[name], b=base_b[name], low=float(low), high=float(high),
+                               b_better=float(np.mean(d > 0)) if d.size else float("nan"))
+    return out

@@ -1,0 +1,138 @@
+"""Paired bootstrap (roigd.evaluation.bootstrap) and `roigd compare`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from roigd.cli.main import main
+from roigd.evaluation.bootstrap import METRICS, paired_bootstrap, resampled_metrics
+from roigd.evaluation.predictions import (Detection, ImagePredictions, ground_truth_predictions,
+                                          write_predictions)
+from roigd.evaluation.scoring import judge, score
+from roigd.records import Annotation, GraspObject
+from tests.evaluation.test_cli_score import vmrd_folder
+from tests.evaluation.test_scoring import MemoryDataset
+
+CLASSES = ("mug", "box", "pen")
+
+
+def random_scenes(rng: np.random.Generator, n: int) -> tuple[MemoryDataset, dict[str, ImagePredictions]]:
+    """n scenes of 1-4 objects (some without grasps) and noisy predictions: shifted and turned
+    grasps, lost objects, false detections, continuous scores (no ties)."""
+    anns, preds = [], {}
+    for i in range(n):
+        objects, grasps, owner, dets = [], [], [], []
+        for k in range(int(rng.integers(1, 5))):
+            x = 150.0 * k + rng.uniform(0, 20)
+            name = CLASSES[int(rng.integers(len(CLASSES)))]
+            objects.append(GraspObject(index=k + 1, name=name, box=np.array([x, 10.0, x + 80.0, 90.0])))
+            if rng.random() < 0.8:
+                grasps.append([x + 40.0, 50.0, 30.0, 10.0, rng.uniform(-90, 90)])
+                owner.append(k)
+            if rng.random() < 0.85:
+                g = np.array(grasps[-1] if owner and owner[-1] == k else [x + 40.0, 50.0, 30.0, 10.0, 0.0])
+                g[:2] += rng.normal(0, 6, 2)
+                g[4] += rng.choice([0.0, 50.0])
+                label = name if rng.random() < 0.9 else CLASSES[(CLASSES.index(name) + 1) % 3]
+                dets.append(Detection(label=label, score=float(rng.random()), box=[x + rng.normal(0, 8), 10, x + 80, 90],
+                                      grasps=[list(g)], grasp_scores=[0.9]))
+        if rng.random() < 0.5:
+            dets.append(Detection(label=CLASSES[0], score=float(rng.random()), box=[500, 200, 560, 260],
+                                  grasps=[[530, 230, 30, 10, 0]], grasp_scores=[0.5]))
+        image_id = f"s{i}"
+        anns.append(Annotation(image_id=image_id, size=(480, 640), objects=tuple(objects),
+                               grasps=np.array(grasps, float).reshape(-1, 5), grasp_owner=owner))
+        preds[image_id] = ImagePredictions(image_id, dets)
+    return MemoryDataset(anns), preds
+
+
+def duplicated(data: MemoryDataset, preds: dict[str, ImagePredictions],
+               counts: np.ndarray) -> tuple[MemoryDataset, dict[str, ImagePredictions]]:
+    """The data set with image i written out counts[i] times (new ids), predictions alike."""
+    anns, out = [], {}
+    for image_id, m in zip(data.ids, counts):
+        for copy in range(int(m)):
+            new_id = f"{image_id}#{copy}"
+            ann = data.load_annotation(image_id)
+            anns.append(Annotation(image_id=new_id, size=ann.size, objects=ann.objects, grasps=ann.grasps,
+                                   grasp_owner=ann.grasp_owner))
+            out[new_id] = ImagePredictions(new_id, preds[image_id].detections)
+    return MemoryDataset(anns), out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_resample_scores_like_the_images_written_out_that_many_times(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    data, preds = random_scenes(rng, 12)
+    judged = judge(data, preds)
+    ones = resampled_metrics(judged, np.ones(12, np.int64))
+    plain = score(data, preds)
+    for name in METRICS:
+        assert ones[name] == pytest.approx(getattr(plain, name))
+    counts = rng.integers(0, 4, 12)
+    counts[0] = max(counts[0], 1)
+    again = score(*duplicated(data, preds, counts))
+    resampled = resampled_metrics(judged, counts)
+    for name in METRICS:
+        assert resampled[name] == pytest.approx(getattr(again, name)), name
+    assert 0.0 < plain.map_grasp < plain.map_object < 1.0  # the noise makes the check mean something
+
+
+def test_a_file_against_itself_differs_by_nothing_and_against_ground_truth_loses() -> None:
+    data, preds = random_scenes(np.random.default_rng(3), 20)
+    noisy = judge(data, preds)
+    same = paired_bootstrap(noisy, noisy, resamples=50)
+    assert set(same) == set(METRICS)
+    assert all(d.difference == 0 and d.low == 0 and d.high == 0 and d.b_better == 0 for d in same.values())
+    truth = judge(data, {i: ground_truth_predictions(data.load_annotation(i), True) for i in data.ids})
+    better = paired_bootstrap(noisy, truth, resamples=200, seed=1)
+    assert better["map_grasp"].b == 1.0 and better["map_grasp"].a < 1.0
+    assert 0 < better["map_grasp"].low <= better["map_grasp"].difference <= better["map_grasp"].high
+    assert better["map_grasp"].b_better == 1.0
+    assert paired_bootstrap(noisy, truth, resamples=200, seed=1) == better  # deterministic given the seed
+
+
+def test_grasp_only_files_compare_grasp_accuracy_only() -> None:
+    data, preds = random_scenes(np.random.default_rng(4), 10)
+    agnostic = {i: ImagePredictions(i, [Detection(label=None, score=d.score, box=None, grasps=d.grasps,
+                                                  grasp_scores=d.grasp_scores) for d in p.detections])
+                for i, p in preds.items()}
+    result = paired_bootstrap(judge(data, agnostic), judge(data, preds), resamples=20)
+    assert list(result) == ["grasp_accuracy"]
+    assert result["grasp_accuracy"].difference == 0.0  # same top-1 grasps
+
+
+def compare(capsys: pytest.CaptureFixture, *args: str) -> tuple[int, str, str]:
+    code = main(["compare", *args])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_cli_compare_json_table_and_errors(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    data = vmrd_folder(tmp_path / "vmrd")
+    from roigd.data.registry import open_dataset
+
+    dataset = open_dataset(data, "vmrd")
+    truth = [ground_truth_predictions(dataset.annotation(i), True) for i in range(len(dataset))]
+    write_predictions(tmp_path / "b.json", truth)
+    write_predictions(tmp_path / "a.json", truth[:1])  # scenes 2 and 3 not predicted
+    args = [str(tmp_path / "a.json"), str(tmp_path / "b.json"), "--data", str(data), "--format", "vmrd"]
+    code, out, _ = compare(capsys, *args, "--resamples", "30", "--json")
+    assert code == 0 and out.count("\n") == 1
+    result = json.loads(out)
+    assert result["images"] == 3 and result["resamples"] == 30
+    assert result["metrics"]["map_grasp"]["b"] == 1.0 and result["metrics"]["map_grasp"]["a"] < 1.0
+    assert set(result["metrics"]["map_grasp"]) == {"a", "b", "difference", "low", "high", "b_better"}
+    code, out, _ = compare(capsys, *args, "--split", "test", "--resamples", "10")
+    assert code == 0 and "2 images, 10 draws" in out and "map_grasp" in out
+    code, out, err = compare(capsys, *args, "--resamples", "0")
+    assert code == 2 and out == "" and "--resamples must be at least 1" in err
+    (tmp_path / "c.json").write_text('{"images": [{"image": "99999", "detections": []}]}')
+    code, out, err = compare(capsys, str(tmp_path / "a.json"), str(tmp_path / "c.json"), "--data", str(data),
+                             "--format", "vmrd")
+    assert code == 2 and out == "" and len(err.strip().splitlines()) == 1
+    assert "c.json" in err and "image '99999' is not in the vmrd data set" in err
