@@ -30,7 +30,8 @@ from roigd.train.config import TrainConfig
 SYNTH_STEPS = 6000
 """Steps of the synth preset (24,000 images): about 2.5 hours at the 2.6 images/s measured
 on an otherwise idle 2-core machine. The shipped default model was trained for 1,500 steps
-and fine-tuned three times (1,000, 1,200 and 1,500 steps; see the README)."""
+and fine-tuned four times (1,000, 1,200 and 1,500 steps, then the best validation, step 1,000,
+of a 1,500-step run; see the README)."""
 
 
 @dataclass(frozen=True)
