@@ -10,8 +10,7 @@ import pytest
 
 from roigd.cli.main import main
 from roigd.evaluation.bootstrap import METRICS, paired_bootstrap, resampled_metrics
-from roigd.evaluation.predictions import (Detection, ImagePredictions, ground_truth_predictions,
-                                          write_predictions)
+from roigd.evaluation.predictions import Detection, ImagePredictions, ground_truth_predictions, write_predictions
 from roigd.evaluation.scoring import judge, score
 from roigd.records import Annotation, GraspObject
 from tests.evaluation.test_cli_score import vmrd_folder
@@ -38,8 +37,9 @@ def random_scenes(rng: np.random.Generator, n: int) -> tuple[MemoryDataset, dict
                 g[:2] += rng.normal(0, 6, 2)
                 g[4] += rng.choice([0.0, 50.0])
                 label = name if rng.random() < 0.9 else CLASSES[(CLASSES.index(name) + 1) % 3]
-                dets.append(Detection(label=label, score=float(rng.random()), box=[x + rng.normal(0, 8), 10, x + 80, 90],
-                                      grasps=[list(g)], grasp_scores=[0.9]))
+                box = [x + rng.normal(0, 8), 10, x + 80, 90]
+                dets.append(Detection(label=label, score=float(rng.random()), box=box, grasps=[list(g)],
+                                      grasp_scores=[0.9]))
         if rng.random() < 0.5:
             dets.append(Detection(label=CLASSES[0], score=float(rng.random()), box=[500, 200, 560, 260],
                                   grasps=[[530, 230, 30, 10, 0]], grasp_scores=[0.5]))

@@ -41,8 +41,15 @@ from tqdm import tqdm
 from roigd.data.base import GraspDataset
 from roigd.errors import DataError
 from roigd.evaluation.bootstrap import JudgedImages
-from roigd.evaluation.metrics import (Detections, GroundTruth, accuracy, evaluate_detections,
-                                      grouped_rectangle_metric, judge_detections, match_detections)
+from roigd.evaluation.metrics import (
+    Detections,
+    GroundTruth,
+    accuracy,
+    evaluate_detections,
+    grouped_rectangle_metric,
+    judge_detections,
+    match_detections,
+)
 from roigd.evaluation.predictions import Detection, ImagePredictions
 from roigd.records import Annotation
 
