@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from roigd.cli.args import add_data_args
-from roigd.cli.output import emit_json, format_table
+from roigd.cli.output import emit_json, format_table, percent
 from roigd.errors import UsageError
 
 DEFAULT_RESAMPLES = 1000
@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         emit_json({"a": str(args.a), "b": str(args.b), "images": judged[0].images, "resamples": args.resamples,
                    "metrics": {name: d.to_dict() for name, d in result.items()}})
         return 0
-    rows = [[name, d.a, d.b, d.difference, f"{d.low:+.4f} .. {d.high:+.4f}", f"{100 * d.b_better:.1f}%"]
+    rows = [[name, d.a, d.b, d.difference, f"{d.low:+.4f} .. {d.high:+.4f}", percent(d.b_better)]
             for name, d in result.items()]
     print(f"A = {args.a}, B = {args.b}, {judged[0].images} images, {args.resamples} draws")
     print(format_table(["metric", "A", "B", "B - A", "95% of draws", "draws with B ahead"], rows))

@@ -7,7 +7,8 @@ spread of the difference that comes from the choice of scenes alone.
 
 Each detection is judged once (:func:`roigd.evaluation.scoring.judge`:
 matching and the rectangle metric never look beyond an image), so a resample
-only repeats rows: an image drawn m times contributes m copies of its
+only repeats rows (:func:`roigd.evaluation.metrics.summarize_judgement` with
+image counts): an image drawn m times contributes m copies of its
 detections and of its ground truth. With every image drawn once the numbers
 are exactly those of ``roigd score``.
 """
@@ -19,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from roigd.evaluation.metrics import average_precision
+from roigd.evaluation.metrics import Detections, GroundTruth, Judgement, summarize_judgement
 
 METRICS = ("map_grasp", "map_object", "found_grasp_accuracy", "grasp_accuracy")
 """The numbers compared, named as in ``roigd score --json``."""
@@ -27,45 +28,21 @@ METRICS = ("map_grasp", "map_object", "found_grasp_accuracy", "grasp_accuracy")
 
 @dataclass(frozen=True)
 class JudgedImages:
-    """The judged outcome of one predictions file on I images, as flat arrays.
+    """The judged outcome of one predictions file on I images.
 
-    n_classes: class ids are 0..n_classes-1.
-    det_image, det_label, det_score: (D,) image number, class id, score of each detection.
-    object_tp, grasp_tp: (D,) bool, true positive for object mAP / mAP with grasp.
-    grasp_counted: (D,) bool, False for detections on an object without grasps.
-    gt_image, gt_label: (N,) image number and class id of each ground-truth object.
-    gt_has_grasps: (N,) bool.
     top1: (I,) float, 1.0 / 0.0 for the top-1 grasp right / wrong, NaN for an
         image without ground-truth grasps (not judged).
-    multi_object: False when the file has no labels or boxes (only ``grasp_accuracy`` applies).
+    objects: the detections, the ground truth (image numbers 0..I-1), their
+        judgement and the number of class ids; None when the file has no labels
+        or boxes (only ``grasp_accuracy`` applies).
     """
 
-    n_classes: int
-    det_image: np.ndarray
-    det_label: np.ndarray
-    det_score: np.ndarray
-    object_tp: np.ndarray
-    grasp_tp: np.ndarray
-    grasp_counted: np.ndarray
-    gt_image: np.ndarray
-    gt_label: np.ndarray
-    gt_has_grasps: np.ndarray
     top1: np.ndarray
-    multi_object: bool = True
+    objects: tuple[Detections, GroundTruth, Judgement, int] | None = None
 
     @property
     def images(self) -> int:
         return int(self.top1.shape[0])
-
-
-def _weighted_ap(rows: np.ndarray, weights: np.ndarray, scores: np.ndarray, tp: np.ndarray, n_gt: int) -> float:
-    repeated = np.repeat(rows, weights[rows])
-    return average_precision(scores[repeated], tp[repeated], n_gt)
-
-
-def _nanmean(values: list[float]) -> float:
-    finite = [v for v in values if np.isfinite(v)]
-    return float(np.mean(finite)) if finite else float("nan")
 
 
 def resampled_metrics(judged: JudgedImages, counts: np.ndarray) -> dict[str, float]:
@@ -75,23 +52,12 @@ def resampled_metrics(judged: JudgedImages, counts: np.ndarray) -> dict[str, flo
     weight = counts[judged_images]
     out = {"grasp_accuracy": float(np.sum(judged.top1[judged_images] * weight) / weight.sum())
            if weight.sum() else float("nan")}
-    if not judged.multi_object:
+    if judged.objects is None:
         return out
-    det_w = counts[judged.det_image]
-    gt_w = counts[judged.gt_image]
-    ap, ap_grasp = [], []
-    for c in range(judged.n_classes):
-        rows = np.nonzero(judged.det_label == c)[0]
-        of_class = judged.gt_label == c
-        n_gt = int(gt_w[of_class].sum())
-        n_gt_grasp = int(gt_w[of_class & judged.gt_has_grasps].sum())
-        ap.append(_weighted_ap(rows, det_w, judged.det_score, judged.object_tp, n_gt))
-        kept = rows[judged.grasp_counted[rows]]
-        ap_grasp.append(_weighted_ap(kept, det_w, judged.det_score, judged.grasp_tp, n_gt_grasp))
-    found = judged.object_tp & judged.grasp_counted
-    n_found = det_w[found].sum()
-    out.update(map_grasp=_nanmean(ap_grasp), map_object=_nanmean(ap),
-               found_grasp_accuracy=float(det_w[found & judged.grasp_tp].sum() / n_found) if n_found else float("nan"))
+    dets, truth, judgement, n_classes = judged.objects
+    result = summarize_judgement(dets, truth, judgement, n_classes, image_counts=counts)
+    out.update(map_grasp=result.map_grasp, map_object=result.map_object,
+               found_grasp_accuracy=result.found_grasp_accuracy)
     return out
 
 
@@ -129,7 +95,7 @@ def paired_bootstrap(a: JudgedImages, b: JudgedImages, resamples: int = 1000, se
         raise ValueError(f"the two files were judged on {a.images} and {b.images} images")
     if resamples < 1:
         raise ValueError(f"resamples must be at least 1, got {resamples}")
-    names = METRICS if a.multi_object and b.multi_object else ("grasp_accuracy",)
+    names = METRICS if a.objects is not None and b.objects is not None else ("grasp_accuracy",)
     ones = np.ones(a.images, dtype=np.int64)
     base_a, base_b = resampled_metrics(a, ones), resampled_metrics(b, ones)
     rng = np.random.default_rng(seed)

@@ -348,21 +348,41 @@ def evaluate_detections(dets: Detections, truth: GroundTruth, n_classes: int,
     ``truth`` must hold every image scored (all ground truth counts); images
     without detections simply have no rows in ``dets``.
     """
-    labels = _check_labels(dets.labels, n_classes)
-    n_gt = np.bincount(_check_labels(truth.labels, n_classes), minlength=n_classes)
-    n_gt_grasp = np.bincount(truth.labels[truth.has_grasps], minlength=n_classes)
-    judged = judge_detections(dets, truth, iou_threshold)
+    _check_labels(dets.labels, n_classes)
+    _check_labels(truth.labels, n_classes)
+    return summarize_judgement(dets, truth, judge_detections(dets, truth, iou_threshold), n_classes)
+
+
+def summarize_judgement(dets: Detections, truth: GroundTruth, judged: Judgement, n_classes: int,
+                        image_counts: np.ndarray | None = None) -> DetectionEvaluation:
+    """Per-class AP and their means from judged detections.
+
+    image_counts: (I,) int >= 0, image i counted that many times (its
+    detections and objects repeated; a bootstrap resample); None: once each.
+    Judging never looks beyond an image, so this equals judging the repeated images.
+    """
+    det_w = None if image_counts is None else np.asarray(image_counts, dtype=np.int64)[dets.image]
+    gt_w = None if image_counts is None else np.asarray(image_counts, dtype=np.int64)[truth.image]
+    labels = dets.labels
+
+    def counted(rows: np.ndarray) -> np.ndarray:
+        return rows if det_w is None else np.repeat(rows, det_w[rows])
+
+    n_gt = np.bincount(truth.labels, weights=gt_w, minlength=n_classes).astype(np.int64)
+    n_gt_grasp = np.bincount(truth.labels[truth.has_grasps], minlength=n_classes,
+                             weights=None if gt_w is None else gt_w[truth.has_grasps]).astype(np.int64)
     ap = np.full(n_classes, np.nan)
     ap_grasp = np.full(n_classes, np.nan)
     order = np.argsort(labels, kind="stable")
     bounds = np.searchsorted(labels[order], np.arange(n_classes + 1))
     for c in range(n_classes):
         idx = order[bounds[c]:bounds[c + 1]]
-        ap[c] = average_precision(dets.scores[idx], judged.object_tp[idx], int(n_gt[c]))
-        kept = idx[judged.grasp_counted[idx]]
+        rows = counted(idx)
+        ap[c] = average_precision(dets.scores[rows], judged.object_tp[rows], int(n_gt[c]))
+        kept = counted(idx[judged.grasp_counted[idx]])
         ap_grasp[c] = average_precision(dets.scores[kept], judged.grasp_tp[kept], int(n_gt_grasp[c]))
-    found = judged.object_tp & judged.grasp_counted
-    n_found = int(found.sum())
+    found = counted(np.nonzero(judged.object_tp & judged.grasp_counted)[0])
+    n_found = int(found.size)
     return DetectionEvaluation(ap=ap, ap_grasp=ap_grasp, n_gt=n_gt, n_gt_grasp=n_gt_grasp,
                                map_object=_nanmean(ap), map_grasp=_nanmean(ap_grasp),
                                found_grasp_accuracy=float(judged.grasp_tp[found].mean()) if n_found else float("nan"),

@@ -275,13 +275,8 @@ def judge(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
     per_image = _top1(annotations, ids, predictions)
     top1 = np.array([float(per_image[i]) if i in per_image else np.nan for i in ids])
     if not has_label_or_box(predictions):
-        none, no = np.zeros(0, np.int64), np.zeros(0, bool)
-        return JudgedImages(0, none, none, np.zeros(0), no, no, no, none, none, no, top1, multi_object=False)
+        return JudgedImages(top1)
     class_ids = _class_ids(annotations, predictions)
     truth = _ground_truth(annotations, class_ids)
     dets = _detections(ids, predictions, class_ids, source)
-    judged = judge_detections(dets, truth)
-    return JudgedImages(n_classes=len(class_ids), det_image=dets.image, det_label=dets.labels,
-                        det_score=dets.scores, object_tp=judged.object_tp, grasp_tp=judged.grasp_tp,
-                        grasp_counted=judged.grasp_counted, gt_image=truth.image, gt_label=truth.labels,
-                        gt_has_grasps=truth.has_grasps, top1=top1)
+    return JudgedImages(top1, (dets, truth, judge_detections(dets, truth), len(class_ids)))
