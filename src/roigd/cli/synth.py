@@ -27,6 +27,29 @@ def parse_size(text: str) -> tuple[int, int]:
     return int(match.group(1)), int(match.group(2))
 
 
+#: Grasp labelling density of `roigd synth` (the labeller's defaults) and of `roigd synth-relabel`.
+SPARSE_LABELS = (100, 14)
+DENSE_LABELS = (400, 40)
+
+
+def add_label_arguments(parser: argparse.ArgumentParser, defaults: tuple[int, int]) -> None:
+    """``--label-tries`` and ``--label-max``: the grasp labeller's candidates and grasps per object."""
+    tries, most = defaults
+    parser.add_argument("--label-tries", type=int, default=tries, metavar="N",
+                        help=f"candidate grasp rectangles tried per object (default {tries}; more gives more of "
+                             "the grasps an object has, and slower labelling)")
+    parser.add_argument("--label-max", type=int, default=most, metavar="M",
+                        help=f"grasps kept per object at most (default {most})")
+
+
+def labels_of(args: argparse.Namespace, base=None):
+    """The :class:`LabelConfig` of ``--label-tries`` / ``--label-max`` (on ``base``, default the labeller's)."""
+    from roigd.synth.grasps import LabelConfig
+    from roigd.synth.relabel import dense_labels
+
+    return dense_labels(base or LabelConfig(), args.label_tries, args.label_max)
+
+
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "synth", help="generate synthetic overlapping table-top scenes with owned grasps (VMRD layout)",
@@ -43,6 +66,7 @@ def register(subparsers) -> None:
     parser.add_argument("--test-fraction", type=float, default=0.1, help="share of scenes in test.txt (0.1; 1 for a test-only set)")
     parser.add_argument("--stats", action="store_true", help="print statistics of OUT")
     parser.add_argument("--preview", type=Path, metavar="FILE.png", help="draw a contact sheet of OUT's scenes")
+    add_label_arguments(parser, SPARSE_LABELS)
     parser.add_argument("--json", action="store_true", help="print one JSON object (with --stats)")
     parser.set_defaults(func=run)
 
@@ -55,7 +79,7 @@ def _config(args: argparse.Namespace):
     width, height = parse_size(args.size)
     scene = SceneConfig(width=width, height=height, min_objects=low, max_objects=high, overlap=args.overlap)
     return SynthConfig(scenes=args.scenes, seed=args.seed, workers=args.workers, test_fraction=args.test_fraction,
-                       scene=scene)
+                       scene=scene, labels=labels_of(args))
 
 
 def _print_stats(stats: dict) -> None:
