@@ -32,7 +32,8 @@ def test_relabelling_keeps_the_scenes_and_adds_grasps(small_set, dense_set):
     assert before.split_ids("test") == after.split_ids("test")
     for i in range(len(before)):
         old, new = before[i], after[i]
-        assert [(o.index, o.name, o.parents) for o in old.objects] == [(o.index, o.name, o.parents) for o in new.objects]
+        same = [(o.index, o.name, o.parents) for o in old.objects]
+        assert same == [(o.index, o.name, o.parents) for o in new.objects]
         np.testing.assert_array_equal(old.annotation.boxes, new.annotation.boxes)
         np.testing.assert_array_equal(old.mask, new.mask)
         np.testing.assert_array_equal(old.image, new.image)

@@ -63,7 +63,8 @@ def register(subparsers) -> None:
     parser.add_argument("--overlap", choices=("none", "low", "high"), default="low",
                         help="how much objects touch and pile up (default low)")
     parser.add_argument("--size", default="640x480", metavar="WxH", help="image size in pixels (640x480)")
-    parser.add_argument("--test-fraction", type=float, default=0.1, help="share of scenes in test.txt (0.1; 1 for a test-only set)")
+    parser.add_argument("--test-fraction", type=float, default=0.1,
+                        help="share of scenes in test.txt (0.1; 1 for a test-only set)")
     parser.add_argument("--stats", action="store_true", help="print statistics of OUT")
     parser.add_argument("--preview", type=Path, metavar="FILE.png", help="draw a contact sheet of OUT's scenes")
     add_label_arguments(parser, SPARSE_LABELS)
