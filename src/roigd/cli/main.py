@@ -13,8 +13,8 @@ from roigd.errors import RoigdError
 #: Subcommand modules under ``roigd.cli``; each defines ``register(subparsers)``,
 #: which adds its parser and sets ``func`` to a callable taking the parsed args
 #: and returning an exit code (0 on success).
-SUBCOMMANDS = ("score", "compare", "show", "synth", "synth_verify", "synth_relabel", "train", "eval", "bench", "predict", "demo",
-               "sim_grasp", "export", "combine", "calibrate")
+SUBCOMMANDS = ("score", "compare", "show", "synth", "synth_verify", "synth_relabel", "train", "eval", "bench",
+               "predict", "demo", "sim_grasp", "export", "combine", "calibrate")
 
 EXIT_ERROR = 2
 
