@@ -102,15 +102,16 @@ def _relabel_one(client: int, src: Path, out: Path, dataset: VMRDDataset, i: int
     rendering = render(scene)
     visible = sorted((pos for pos, item in enumerate(record["objects"]) if item["index"]),
                      key=lambda pos: record["objects"][pos]["index"])
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(old.image_id), RELABEL_STREAM]))
-    sample = scene_sample(old.image_id, scene, rendering, visible, label_grasps(scene, rendering, visible, rng, labels))
-    if old.mask is None or old.mask.shape != sample.mask.shape:
-        raise DataError(src / "Masks" / f"{old.image_id}.png", "missing or of another size than the rebuilt scene")
-    changed = int((old.mask != sample.mask).sum())
+    mask = scene_sample(old.image_id, scene, rendering, visible, {}).mask
+    if old.mask is None or old.mask.shape != mask.shape:
+        raise DataError(src / MASKS_DIR / f"{old.image_id}.png", "missing or of another size than the rebuilt scene")
+    changed = int((old.mask != mask).sum())
     if changed > MAX_MASK_PIXELS_CHANGED:
         raise DataError(src / SCENES_DIR / f"{old.image_id}.json",
                         f"the rebuilt scene differs from the written mask in {changed} pixels "
                         "(scene record edited, or written by another version?)")
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(old.image_id), RELABEL_STREAM]))
+    sample = scene_sample(old.image_id, scene, rendering, visible, label_grasps(scene, rendering, visible, rng, labels))
     iid = old.image_id
     for folder, name in ((SCENES_DIR, f"{iid}.json"), (IMAGES_DIR, f"{iid}.jpg"), (DEPTH_DIR, f"{iid}.png"),
                          (MASKS_DIR, f"{iid}.png")):
@@ -171,7 +172,8 @@ def relabel(src: str | Path, out: str | Path, labels: LabelConfig, split: str | 
             finally:
                 import pybullet as p
 
-                p.disconnect(_STATE.pop("client"))
+                p.disconnect(_STATE["client"])
+                _STATE.clear()
         else:
             ctx = mp.get_context("spawn")
             with ctx.Pool(workers, initializer=_init_worker,
