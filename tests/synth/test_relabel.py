@@ -12,7 +12,7 @@ from roigd.cli.main import main
 from roigd.data.vmrd import VMRDDataset
 from roigd.errors import DataError, UsageError
 from roigd.synth.grasps import LabelConfig
-from roigd.synth.relabel import dense_labels, relabel, source_labels
+from roigd.synth.relabel import labels_with, relabel, source_labels
 
 
 def _grasp_files(root: Path) -> dict[str, str]:
@@ -22,7 +22,7 @@ def _grasp_files(root: Path) -> dict[str, str]:
 @pytest.fixture(scope="module")
 def dense_set(small_set, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("relabel") / "dense"
-    relabel(small_set, out, dense_labels(LabelConfig(), 400, 40), progress=False)
+    relabel(small_set, out, labels_with(LabelConfig(), 400, 40), progress=False)
     return out
 
 
@@ -52,7 +52,7 @@ def test_relabelling_keeps_the_scenes_and_adds_grasps(small_set, dense_set):
 
 
 def test_relabelling_is_deterministic_and_independent_of_workers(small_set, tmp_path):
-    labels = dense_labels(LabelConfig(), 120, 20)
+    labels = labels_with(LabelConfig(), 120, 20)
     relabel(small_set, tmp_path / "one", labels, split="test", progress=False)
     relabel(small_set, tmp_path / "two", labels, split="test", workers=2, progress=False)
     one = _grasp_files(tmp_path / "one")
@@ -62,10 +62,10 @@ def test_relabelling_is_deterministic_and_independent_of_workers(small_set, tmp_
 
 
 def test_the_default_settings_are_the_labellers(small_run):
-    assert dense_labels(LabelConfig(), 100, 14) == LabelConfig()
+    assert labels_with(LabelConfig(), 100, 14) == LabelConfig()
     assert small_run.labels == LabelConfig()
     with pytest.raises(UsageError):
-        dense_labels(LabelConfig(), 0, 14)
+        labels_with(LabelConfig(), 0, 14)
 
 
 def test_a_scene_that_no_longer_renders_as_written_is_refused(small_set, tmp_path, capsys):

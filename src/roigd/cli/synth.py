@@ -5,9 +5,13 @@ from __future__ import annotations
 import argparse
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from roigd.cli.output import emit_json, format_table
 from roigd.errors import UsageError
+
+if TYPE_CHECKING:
+    from roigd.synth.grasps import LabelConfig
 
 
 def parse_range(text: str) -> tuple[int, int]:
@@ -42,12 +46,12 @@ def add_label_arguments(parser: argparse.ArgumentParser, defaults: tuple[int, in
                         help=f"grasps kept per object at most (default {most})")
 
 
-def labels_of(args: argparse.Namespace, base=None):
+def labels_of(args: argparse.Namespace, base: LabelConfig | None = None) -> LabelConfig:
     """The :class:`LabelConfig` of ``--label-tries`` / ``--label-max`` (on ``base``, default the labeller's)."""
     from roigd.synth.grasps import LabelConfig
-    from roigd.synth.relabel import dense_labels
+    from roigd.synth.relabel import labels_with
 
-    return dense_labels(base or LabelConfig(), args.label_tries, args.label_max)
+    return labels_with(base or LabelConfig(), args.label_tries, args.label_max)
 
 
 def register(subparsers) -> None:

@@ -84,7 +84,7 @@ def source_labels(root: Path) -> tuple[dict, LabelConfig]:
         raise DataError(path, f"no usable 'labels' settings ({exc})") from None
 
 
-def dense_labels(base: LabelConfig, tries: int, max_per_object: int) -> LabelConfig:
+def labels_with(base: LabelConfig, tries: int, max_per_object: int) -> LabelConfig:
     """``base`` with ``tries`` candidates per object (giving up on an object after 30% of them
     without a grasp, as the defaults do) and at most ``max_per_object`` grasps."""
     if tries < 1 or max_per_object < 1:
