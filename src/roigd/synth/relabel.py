@@ -24,7 +24,6 @@ its splits are the source's, restricted to ``split`` when one is given.
 
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
 import shutil
 import sys
@@ -49,7 +48,7 @@ from roigd.fileio import atomic_write_bytes, atomic_write_text
 from roigd.synth.grasps import LabelConfig, label_grasps
 from roigd.synth.gripper import GripperConfig
 from roigd.synth.scene import connect, rebuild_scene, render
-from roigd.synth.writer import META_FILE, SCENES_DIR, read_scene_record, scene_sample, write_meta
+from roigd.synth.writer import META_FILE, SCENES_DIR, read_meta, read_scene_record, scene_sample, write_meta
 
 RELABEL_STREAM = 0x2E1A
 MAX_MASK_PIXELS_CHANGED = 50
@@ -72,18 +71,13 @@ class RelabelSummary:
 
 def source_labels(root: Path) -> tuple[dict, LabelConfig]:
     """The source's ``meta.json`` and the labelling settings it records."""
-    path = Path(root) / META_FILE
+    meta = read_meta(root)
     try:
-        meta = json.loads(path.read_text())
         recorded = dict(meta["labels"])
         recorded["gripper"] = GripperConfig(**recorded["gripper"])
         return meta, LabelConfig(**recorded)
-    except FileNotFoundError:
-        raise DataError(path, "no such file (not a roigd synth data set?)") from None
-    except json.JSONDecodeError as exc:
-        raise DataError(path, f"malformed JSON ({exc.msg})", line=exc.lineno) from None
     except (KeyError, TypeError) as exc:
-        raise DataError(path, f"no usable 'labels' settings ({exc})") from None
+        raise DataError(Path(root) / META_FILE, f"no usable 'labels' settings ({exc})") from None
 
 
 def labels_with(base: LabelConfig, tries: int, max_per_object: int) -> LabelConfig:

@@ -16,7 +16,6 @@ labels a few).
 
 from __future__ import annotations
 
-import json
 import shutil
 import sys
 import tempfile
@@ -36,7 +35,7 @@ from roigd.records import Annotation
 from roigd.synth.gripper import Gripper, GripperConfig
 from roigd.synth.pose import grasp_to_pose
 from roigd.synth.scene import Scene, connect, rebuild_scene, settle
-from roigd.synth.writer import META_FILE, read_scene_record
+from roigd.synth.writer import read_meta, read_scene_record
 
 
 @dataclass(frozen=True)
@@ -96,12 +95,7 @@ def _reason(outcome) -> str:
 
 def _gripper_config(root: Path) -> GripperConfig:
     """The gripper the labels were made for (from ``meta.json``)."""
-    path = root / META_FILE
-    try:
-        meta = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise DataError(path, "no such file (not a roigd synth data set?)") from None
-    return GripperConfig(**meta["labels"]["gripper"])
+    return GripperConfig(**read_meta(root)["labels"]["gripper"])
 
 
 def _random_rectangle(mask: np.ndarray, depth: np.ndarray, K: np.ndarray, jaw_px: float,

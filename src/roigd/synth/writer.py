@@ -115,14 +115,23 @@ def write_meta(root: Path, meta: dict) -> None:
     atomic_write_text(Path(root) / META_FILE, json.dumps(meta, indent=1) + "\n")
 
 
-def read_scene_record(root: Path, image_id: str) -> dict:
-    """The ``Scenes/<id>.json`` record of one scene (DataError if missing or broken)."""
+def _read_json(path: Path) -> dict:
+    """A JSON file of a synthetic set (DataError if missing or broken)."""
     from roigd.errors import DataError
 
-    path = Path(root) / SCENES_DIR / f"{image_id}.json"
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:
         raise DataError(path, "no such file (not a roigd synth data set?)") from None
     except json.JSONDecodeError as exc:
         raise DataError(path, f"malformed JSON ({exc.msg})", line=exc.lineno) from None
+
+
+def read_meta(root: Path) -> dict:
+    """The set's ``meta.json`` (DataError if missing or broken)."""
+    return _read_json(Path(root) / META_FILE)
+
+
+def read_scene_record(root: Path, image_id: str) -> dict:
+    """The ``Scenes/<id>.json`` record of one scene (DataError if missing or broken)."""
+    return _read_json(Path(root) / SCENES_DIR / f"{image_id}.json")
