@@ -186,13 +186,19 @@ def _top1(annotations: Sequence[Annotation], ids: Sequence[str],
     return {ids[i]: bool(v) for i, v in zip(judged, ok)}
 
 
+def _objects(annotations: Sequence[Annotation], ids: Sequence[str], predictions: Mapping[str, ImagePredictions],
+             source: str | Path | None) -> tuple[Detections, GroundTruth, dict[str, int]]:
+    """The images' detections and ground truth as arrays, and the class ids they use."""
+    class_ids = _class_ids(annotations, predictions)
+    return _detections(ids, predictions, class_ids, source), _ground_truth(annotations, class_ids), class_ids
+
+
 def _object_scores(annotations: Sequence[Annotation], ids: Sequence[str],
                    predictions: Mapping[str, ImagePredictions],
                    source: str | Path | None) -> dict[str, Any]:
     """The multi-object fields of ScoreResult."""
-    class_ids = _class_ids(annotations, predictions)
-    dets = _detections(ids, predictions, class_ids, source)
-    result = evaluate_detections(dets, _ground_truth(annotations, class_ids), n_classes=len(class_ids))
+    dets, truth, class_ids = _objects(annotations, ids, predictions, source)
+    result = evaluate_detections(dets, truth, n_classes=len(class_ids))
     per_class = {name: ClassScore(ap=float(result.ap[c]), ap_grasp=float(result.ap_grasp[c]),
                                   n_gt=int(result.n_gt[c]), n_gt_grasp=int(result.n_gt_grasp[c]))
                  for name, c in sorted(class_ids.items()) if result.n_gt[c] > 0}
@@ -276,7 +282,5 @@ def judge(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
     top1 = np.array([float(per_image[i]) if i in per_image else np.nan for i in ids])
     if not has_label_or_box(predictions):
         return JudgedImages(top1)
-    class_ids = _class_ids(annotations, predictions)
-    truth = _ground_truth(annotations, class_ids)
-    dets = _detections(ids, predictions, class_ids, source)
+    dets, truth, class_ids = _objects(annotations, ids, predictions, source)
     return JudgedImages(top1, (dets, truth, judge_detections(dets, truth), len(class_ids)))
