@@ -8,7 +8,6 @@ built it. The train/test split is drawn from ``[S, "split"]``.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import shutil
 import sys
 import tempfile
@@ -23,6 +22,7 @@ from roigd.geometry import box_iou
 from roigd.synth.grasps import LabelConfig, label_grasps
 from roigd.synth.objects import CATEGORIES
 from roigd.synth.scene import OVERLAP_LEVELS, SceneConfig, build_scene, connect, render
+from roigd.synth.workers import run_tasks
 from roigd.synth.writer import GENERATOR_VERSION, visible_objects, write_meta, write_scene, write_splits
 
 MAX_OBJECTS = 20
@@ -155,6 +155,11 @@ def _run_one(index: int) -> SceneSummary:
     return make_scene(_STATE["worker"], _STATE["out"], index, _STATE["config"])
 
 
+def _close_worker() -> None:
+    _STATE["worker"].close()
+    _STATE.clear()
+
+
 def meta_of(config: SynthConfig) -> dict:
     """The ``meta.json`` content of a run."""
     return {
@@ -181,24 +186,11 @@ def generate(out: str | Path, config: SynthConfig, progress: bool = True) -> Gen
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     bar = tqdm(total=config.scenes, unit="scene", desc="synth", file=sys.stderr, disable=not progress)
-    summaries: list[SceneSummary] = []
     texture_dir = Path(tempfile.mkdtemp(prefix="roigd-synth-"))
     try:
-        if config.workers == 1:
-            worker = _Worker(texture_dir)
-            try:
-                for index in range(config.scenes):
-                    summaries.append(make_scene(worker, out, index, config))
-                    bar.update()
-            finally:
-                worker.close()
-        else:
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(config.workers, initializer=_init_worker,
-                          initargs=(str(out), config, str(texture_dir))) as pool:
-                for summary in pool.imap_unordered(_run_one, range(config.scenes)):
-                    summaries.append(summary)
-                    bar.update()
+        initargs = (str(out), config, str(texture_dir))
+        summaries: list[SceneSummary] = run_tasks(config.scenes, config.workers, _init_worker, initargs, _run_one,
+                                                  _close_worker, progress=bar.update)
     finally:
         bar.close()
         shutil.rmtree(texture_dir, ignore_errors=True)

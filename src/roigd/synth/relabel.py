@@ -24,7 +24,6 @@ its splits are the source's, restricted to ``split`` when one is given.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import shutil
 import sys
 import tempfile
@@ -48,6 +47,7 @@ from roigd.fileio import atomic_write_bytes, atomic_write_text
 from roigd.synth.grasps import LabelConfig, label_grasps
 from roigd.synth.gripper import GripperConfig
 from roigd.synth.scene import connect, rebuild_scene, render
+from roigd.synth.workers import run_tasks
 from roigd.synth.writer import META_FILE, SCENES_DIR, read_meta, read_scene_record, scene_sample, write_meta
 
 RELABEL_STREAM = 0x2E1A
@@ -132,6 +132,13 @@ def _run_one(i: int) -> tuple[int, int]:
     return _relabel_one(s["client"], s["src"], s["out"], s["dataset"], i, s["seed"], s["labels"], s["texture_dir"])
 
 
+def _close_worker() -> None:
+    import pybullet as p
+
+    p.disconnect(_STATE["client"])
+    _STATE.clear()
+
+
 def relabel(src: str | Path, out: str | Path, labels: LabelConfig, split: str | None = None, workers: int = 1,
             progress: bool = True) -> RelabelSummary:
     """Write ``src``'s scenes (those of ``split``, or all) with new grasp labels into ``out``."""
@@ -157,26 +164,10 @@ def relabel(src: str | Path, out: str | Path, labels: LabelConfig, split: str | 
     (out / SCENES_DIR).mkdir(parents=True, exist_ok=True)
     texture_dir = Path(tempfile.mkdtemp(prefix="roigd-relabel-"))
     bar = tqdm(total=len(dataset), unit="scene", desc="relabel", file=sys.stderr, disable=not progress)
-    counts: list[tuple[int, int]] = []
     try:
-        if workers == 1:
-            _init_worker(str(src), str(out), split, seed, labels, str(texture_dir))
-            try:
-                for i in range(len(dataset)):
-                    counts.append(_run_one(i))
-                    bar.update()
-            finally:
-                import pybullet as p
-
-                p.disconnect(_STATE["client"])
-                _STATE.clear()
-        else:
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(workers, initializer=_init_worker,
-                          initargs=(str(src), str(out), split, seed, labels, str(texture_dir))) as pool:
-                for c in pool.imap_unordered(_run_one, range(len(dataset))):
-                    counts.append(c)
-                    bar.update()
+        initargs = (str(src), str(out), split, seed, labels, str(texture_dir))
+        counts = run_tasks(len(dataset), workers, _init_worker, initargs, _run_one, _close_worker,
+                           progress=bar.update)
     finally:
         bar.close()
         shutil.rmtree(texture_dir, ignore_errors=True)
