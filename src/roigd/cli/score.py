@@ -6,8 +6,9 @@ import argparse
 from pathlib import Path
 
 from roigd.cli.args import add_data_args
-from roigd.cli.output import emit_json, format_table
+from roigd.cli.output import emit_json, format_table, percent
 from roigd.data.registry import open_dataset
+from roigd.evaluation.affiliation import Affiliation
 from roigd.evaluation.predictions import read_predictions
 from roigd.evaluation.scoring import ScoreResult, score
 
@@ -35,8 +36,19 @@ def _headline_rows(result: ScoreResult) -> list[list[object]]:
         rows.append(["object mAP", result.map_object, f"{len(result.per_class)} classes"])
         rows.append(["grasp accuracy of found objects", result.found_grasp_accuracy,
                      f"{result.found} objects with grasps found"])
+        if result.affiliation is not None:
+            rows += _affiliation_rows(result.affiliation)
     rows.append(["images", result.images, ""])
     return rows
+
+
+def _affiliation_rows(aff: Affiliation) -> list[list[object]]:
+    """Where the found objects' top grasps lie (data sets with instance masks)."""
+    free = aff.found - aff.covered
+    return [["top grasp centred on its own object", aff.on_owner,
+             f"found objects; on another {percent(aff.on_other)}, on none {percent(aff.on_background)}"],
+            ["grasp accuracy, box centre on another object", aff.covered_accuracy, f"{aff.covered} found objects"],
+            ["grasp accuracy, the other found objects", aff.free_accuracy, f"{free} found objects"]]
 
 
 def format_result(result: ScoreResult) -> str:

@@ -6,6 +6,8 @@ from abc import ABC, abstractmethod
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
+import numpy as np
+
 from roigd.errors import DataError
 from roigd.records import Annotation, Sample
 
@@ -55,6 +57,12 @@ class GraspDataset(ABC):
     @abstractmethod
     def load_sample(self, image_id: str) -> Sample:
         """Image, optional depth and mask, and annotation of one image."""
+
+    def load_mask(self, image_id: str) -> np.ndarray | None:
+        """The (H, W) int32 instance mask of one image (values: object ``index``, 0 = background),
+        or None when the data set has no masks (the default; VMRD-layout sets with ``Masks/`` have them)."""
+        self.position(image_id)
+        return None
 
     def subset(self, ids: Sequence[str]) -> "GraspDataset":
         """A view of this data set restricted to ``ids`` (each must be present)."""

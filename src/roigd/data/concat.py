@@ -11,6 +11,8 @@ import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
 from roigd.data.base import GraspDataset
 from roigd.errors import DataError, UsageError
 from roigd.records import Annotation, Sample
@@ -55,6 +57,10 @@ class ConcatGraspDataset(GraspDataset):
         part, local = self._resolve(image_id)
         sample = part.load_sample(local)
         return dataclasses.replace(sample, annotation=dataclasses.replace(sample.annotation, image_id=image_id))
+
+    def load_mask(self, image_id: str) -> np.ndarray | None:
+        part, local = self._resolve(image_id)
+        return part.load_mask(local)
 
     def split_ids(self, name: str) -> list[str]:
         """The named split of every part (each must have it), qualified."""

@@ -375,6 +375,22 @@ class VMRDDataset(GraspDataset):
         """Objects (XML order), grasps with owners, and size of one image; no pixels read."""
         return self._load(image_id)[0]
 
+    def load_mask(self, image_id: str) -> np.ndarray | None:
+        """``Masks/<id>.png`` as (H, W) int32 when the ``Masks`` folder exists, else None.
+
+        DataError naming the file when it is missing, unreadable or not the annotation's size.
+        """
+        if not (self.root / MASKS_DIR).is_dir():
+            self.position(image_id)
+            return None
+        size = tuple(self.load_annotation(image_id).size)
+        mask_path = self.root / MASKS_DIR / f"{image_id}.png"
+        mask = read_mask(mask_path)
+        if mask.shape != size:
+            raise DataError(mask_path, f"mask {mask.shape[0]}x{mask.shape[1]} does not match annotation size "
+                                       f"{size[0]}x{size[1]}")
+        return mask
+
     def load_sample(self, image_id: str) -> Sample:
         """Image, annotation, and depth / mask when the ``Depth`` / ``Masks`` folders exist."""
         annotation, path = self._load(image_id)

@@ -8,7 +8,9 @@ Two kinds of result (:meth:`ScoreResult.to_dict` holds exactly the keys that app
 - Otherwise (predictions with labels and boxes): ``grasp_accuracy``,
   ``map_grasp``, ``map_object``, ``found_grasp_accuracy`` (of the objects with
   grasps that were found, the share whose top-1 grasp is right: the grasps'
-  part of mAP with grasp), ``per_class``, ``per_image``, ``images``.
+  part of mAP with grasp), ``per_class``, ``per_image``, ``images``, and on
+  data sets with instance masks ``affiliation`` (on whose pixels the found
+  objects' grasps lie: :mod:`roigd.evaluation.affiliation`).
   Every detection then needs a label and a box.
 
 ``grasp_accuracy`` is always the rectangle-metric accuracy of the top-1 grasp:
@@ -40,6 +42,7 @@ from tqdm import tqdm
 
 from roigd.data.base import GraspDataset
 from roigd.errors import DataError
+from roigd.evaluation.affiliation import Affiliation, affiliation
 from roigd.evaluation.bootstrap import JudgedImages
 from roigd.evaluation.metrics import (
     Detections,
@@ -76,6 +79,9 @@ class ScoreResult:
     per_class: class name -> ClassScore, None for single-object scoring.
     found_grasp_accuracy, found: see the module doc; None for single-object
         scoring (NaN when no object with grasps was found).
+    affiliation: where the found objects' top-1 grasps lie, by the instance
+        masks (:mod:`roigd.evaluation.affiliation`); None without masks and
+        for single-object scoring.
     """
 
     grasp_accuracy: float
@@ -86,6 +92,7 @@ class ScoreResult:
     per_class: dict[str, ClassScore] | None = None
     found_grasp_accuracy: float | None = None
     found: int | None = None
+    affiliation: Affiliation | None = None
 
     @property
     def multi_object(self) -> bool:
@@ -99,6 +106,8 @@ class ScoreResult:
             out["map_object"] = self.map_object
             out["found_grasp_accuracy"] = self.found_grasp_accuracy
             out["per_class"] = {name: {"ap": c.ap, "ap_grasp": c.ap_grasp} for name, c in self.per_class.items()}
+            if self.affiliation is not None:
+                out["affiliation"] = self.affiliation.to_dict()
         out["per_image"] = dict(self.per_image)
         out["images"] = self.images
         return out
@@ -211,11 +220,13 @@ class FoundObject:
     """A ground-truth object with grasps and the detection that found it (its first true positive).
 
     grasps: (G, 5) the object's own ground-truth grasps.
+    position: the object's position in its annotation's ``objects``.
     """
 
     image_id: str
     detection: Detection
     grasps: np.ndarray
+    position: int
 
 
 def found_objects(annotations: Sequence[Annotation], ids: Sequence[str],
@@ -228,12 +239,14 @@ def found_objects(annotations: Sequence[Annotation], ids: Sequence[str],
     truth = _ground_truth(annotations, class_ids)
     match = match_detections(_detections(ids, predictions, class_ids, None), truth)
     rows = _detection_rows(ids, predictions)
+    first_row = np.searchsorted(truth.image, np.arange(len(ids)))
     found = []
     for i in np.flatnonzero(match.first):
         own = truth.grasps[truth.grasp_owner == match.gt_index[i]]
         if own.shape[0]:
             number, det = rows[i]
-            found.append(FoundObject(image_id=ids[number], detection=det, grasps=own))
+            found.append(FoundObject(image_id=ids[number], detection=det, grasps=own,
+                                     position=int(match.gt_index[i] - first_row[number])))
     return found
 
 
@@ -259,7 +272,9 @@ def score(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
 
     split_ids: the images to score (default: all of ``dataset.ids``).
     source: the predictions file, named in errors. progress: a tqdm bar on
-    stderr (shown only on a terminal). Reads annotations only (no pixels).
+    stderr (shown only on a terminal). Reads annotations, and the instance
+    masks of images with found objects when the data set has masks (for
+    ``affiliation``); no images.
     Raises DataError for a predicted image id the data set does not hold,
     and for detections without label or box when objects are scored.
     """
@@ -269,7 +284,8 @@ def score(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
     if not has_label_or_box(predictions):
         return ScoreResult(grasp_accuracy=grasp_accuracy, per_image=per_image, images=len(ids))
     return ScoreResult(grasp_accuracy=grasp_accuracy, per_image=per_image, images=len(ids),
-                       **_object_scores(annotations, ids, predictions, source))
+                       **_object_scores(annotations, ids, predictions, source),
+                       affiliation=affiliation(dataset, annotations, ids, found_objects(annotations, ids, predictions)))
 
 
 def judge(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
