@@ -117,3 +117,27 @@ class Sample:
     @property
     def grasp_owner(self) -> np.ndarray:
         return self.annotation.grasp_owner
+
+
+def mask_value_at(mask: np.ndarray, x: float, y: float) -> int:
+    """The instance-mask value (an object's ``index``, 0 = none) at the pixel nearest (x, y) px.
+
+    mask: (H, W) ints. Pixel centres sit at integers, so (x, y) rounds to
+    column ``round(x)``, row ``round(y)``; 0 outside the image or for a non-finite point.
+    """
+    if not (np.isfinite(x) and np.isfinite(y)):
+        return 0
+    col, row = int(round(float(x))), int(round(float(y)))
+    if 0 <= row < mask.shape[0] and 0 <= col < mask.shape[1]:
+        return int(mask[row, col])
+    return 0
+
+
+def centre_covered(mask: np.ndarray, obj: GraspObject) -> bool:
+    """Whether the pixel at the centre of ``obj.box`` shows another object (neither ``obj`` nor background).
+
+    Then the grasp closest to the box centre may well be the other object's: the case the
+    paper's cascade gets wrong (:mod:`roigd.evaluation.affiliation`).
+    """
+    x1, y1, x2, y2 = (float(v) for v in obj.box)
+    return mask_value_at(mask, (x1 + x2) / 2.0, (y1 + y2) / 2.0) not in (0, obj.index)

@@ -15,7 +15,7 @@ from roigd.data.vmrd import write_image_sets, write_sample
 from roigd.errors import DataError
 from roigd.evaluation.predictions import Detection, ImagePredictions, write_predictions
 from roigd.evaluation.scoring import score
-from roigd.records import Annotation, GraspObject, Sample
+from roigd.records import Annotation, GraspObject, Sample, centre_covered, mask_value_at
 
 H, W = 40, 60
 BOXES = {"box": [5.0, 5.0, 35.0, 34.0], "mug": [15.0, 15.0, 25.0, 25.0], "pen": [45.0, 5.0, 55.0, 15.0],
@@ -104,3 +104,13 @@ def test_a_missing_or_misfit_mask_is_named(tmp_path: Path) -> None:
     Image.fromarray(np.zeros((H, W + 1), dtype=np.uint8)).save(root / "Masks" / "s1.png")
     with pytest.raises(DataError, match=r"s1.png.*does not match annotation size 40x60"):
         open_dataset(root, "vmrd").load_mask("s1")
+
+
+def test_mask_lookup_rounds_to_the_nearest_pixel_and_is_zero_off_the_image() -> None:
+    mask = _scene("s0").mask
+    assert mask_value_at(mask, 20.4, 19.6) == 2 and mask_value_at(mask, 14.4, 20.0) == 1  # mug / box
+    assert mask_value_at(mask, 14.6, 20.0) == 2
+    assert mask_value_at(mask, -0.6, 5.0) == 0 and mask_value_at(mask, 60.0, 5.0) == 0
+    assert mask_value_at(mask, float("nan"), 5.0) == 0
+    box, mug, pen, _ = _scene("s0").annotation.objects
+    assert centre_covered(mask, box) and not centre_covered(mask, mug) and not centre_covered(mask, pen)

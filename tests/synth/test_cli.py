@@ -44,9 +44,25 @@ def test_stats_json_and_preview(small_set, tmp_path, capsys):
     stats = json.loads(capsys.readouterr().out)
     assert stats["scenes"] == 3 and stats["objects"] == sum(stats["categories"].values())
     assert 0.0 <= stats["overlapping_share"] <= 1.0
+    assert 0 <= stats["covered_objects"] <= stats["objects"]  # the set has Masks/
+    assert stats["covered_share"] == stats["covered_objects"] / stats["objects"]
     assert preview.stat().st_size > 1000
 
 
 def test_stats_table(small_set, capsys):
     assert main(["synth", str(small_set), "--stats"]) == 0
-    assert "objects per scene" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "objects per scene" in out and "objects whose box centre shows another object" in out
+
+
+def test_stats_without_masks_leave_the_covered_count_out(small_set, tmp_path, capsys):
+    import shutil
+
+    copy = tmp_path / "no-masks"
+    shutil.copytree(small_set, copy)
+    shutil.rmtree(copy / "Masks")
+    assert main(["synth", str(copy), "--stats", "--json"]) == 0
+    stats = json.loads(capsys.readouterr().out)
+    assert stats["covered_objects"] is None and stats["covered_share"] is None
+    assert main(["synth", str(copy), "--stats"]) == 0
+    assert "box centre shows another object" not in capsys.readouterr().out

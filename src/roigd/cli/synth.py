@@ -101,6 +101,9 @@ def _print_stats(stats: dict) -> None:
          f"{stats['overlapping_scenes']} ({100 * stats['overlapping_share']:.1f}%)"),
         ("scenes with an object on another", f"{stats['stacked_scenes']} ({100 * stats['stacked_share']:.1f}%)"),
     ]
+    if stats["covered_objects"] is not None:
+        rows.append(("objects whose box centre shows another object",
+                     f"{stats['covered_objects']} ({100 * stats['covered_share']:.1f}%)"))
     print(format_table(["statistic", "value"], rows))
     print()
     print(format_table(["category", "objects"], list(stats["categories"].items())))

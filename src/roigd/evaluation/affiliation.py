@@ -28,7 +28,7 @@ import numpy as np
 
 from roigd.data.base import GraspDataset
 from roigd.evaluation.metrics import top1_correct
-from roigd.records import Annotation
+from roigd.records import Annotation, centre_covered, mask_value_at
 
 if TYPE_CHECKING:
     from roigd.evaluation.scoring import FoundObject
@@ -50,16 +50,6 @@ class Affiliation:
         return asdict(self)
 
 
-def _pixel(mask: np.ndarray, x: float, y: float) -> int:
-    """The mask value at the pixel nearest (x, y); 0 outside the image or for a non-finite point."""
-    if not (np.isfinite(x) and np.isfinite(y)):
-        return 0
-    col, row = int(round(x)), int(round(y))
-    if 0 <= row < mask.shape[0] and 0 <= col < mask.shape[1]:
-        return int(mask[row, col])
-    return 0
-
-
 def _share(count: int, total: int) -> float:
     return count / total if total else float("nan")
 
@@ -71,27 +61,24 @@ def affiliation(dataset: GraspDataset, annotations: Sequence[Annotation], ids: S
 
     None when ``dataset`` has no instance masks (checked on the first image); a DataError from
     the reader when a mask file of a set that has them is missing or malformed. Reads only the
-    masks of images with a found object.
+    masks of images with a found object, one at a time.
     """
     if not ids or dataset.load_mask(ids[0]) is None:
         return None
     annotation_of = dict(zip(ids, annotations))
-    masks: dict[str, np.ndarray] = {}
+    mask_id, mask = None, np.zeros((0, 0), dtype=np.int32)
     where = {"owner": 0, "other": 0, "background": 0}
     covered = covered_right = free = free_right = 0
     for obj in found:
-        if obj.image_id not in masks:
-            masks[obj.image_id] = dataset.load_mask(obj.image_id)
-        mask = masks[obj.image_id]
+        if obj.image_id != mask_id:  # found objects come image by image: one mask in memory
+            mask_id, mask = obj.image_id, dataset.load_mask(obj.image_id)
         truth = annotation_of[obj.image_id].objects[obj.position]
         grasps = obj.detection.grasps
         if grasps.shape[0]:
-            value = _pixel(mask, grasps[0, 0], grasps[0, 1])
+            value = mask_value_at(mask, grasps[0, 0], grasps[0, 1])
             where["owner" if value == truth.index else "background" if value == 0 else "other"] += 1
         right = top1_correct(grasps[0] if grasps.shape[0] else None, obj.grasps)
-        x1, y1, x2, y2 = truth.box
-        centre = _pixel(mask, (x1 + x2) / 2.0, (y1 + y2) / 2.0)
-        if centre not in (0, truth.index):
+        if centre_covered(mask, truth):
             covered, covered_right = covered + 1, covered_right + right
         else:
             free, free_right = free + 1, free_right + right

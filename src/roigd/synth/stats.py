@@ -10,7 +10,7 @@ import numpy as np
 from roigd.data.vmrd import VMRDDataset
 from roigd.errors import DataError
 from roigd.geometry import box_iou
-from roigd.records import Annotation
+from roigd.records import Annotation, centre_covered
 
 OVERLAP_IOU = 0.1
 
@@ -36,12 +36,15 @@ def dataset_stats(root: str | Path) -> dict:
     grasps_per_graspable_object (objects with at least one grasp) as
     mean / min / max; categories: objects per class; overlapping_scenes:
     scenes with two boxes of IoU >= 0.1; stacked_scenes: scenes with an
-    object lying on another (a ``father``).
+    object lying on another (a ``father``); covered_objects / covered_share:
+    objects whose box-centre pixel shows another object in the instance mask
+    (the case the paper's cascade gets wrong), None without ``Masks/``.
     """
     dataset = VMRDDataset(root)
     n_objects, per_object, per_graspable = [], [], []
     categories: Counter = Counter()
     overlapping = stacked = total_grasps = 0
+    covered: int | None = 0
     splits = {}
     for name in ("trainval", "test"):
         try:
@@ -58,6 +61,11 @@ def dataset_stats(root: str | Path) -> dict:
         total_grasps += int(ann.grasps.shape[0])
         overlapping += _has_overlap(ann)
         stacked += any(o.parents for o in ann.objects)
+        mask = dataset.load_mask(dataset.ids[i]) if covered is not None else None
+        if mask is None:
+            covered = None
+        else:
+            covered += sum(centre_covered(mask, obj) for obj in ann.objects)
     scenes = len(dataset)
     return {
         "root": str(root),
@@ -74,6 +82,8 @@ def dataset_stats(root: str | Path) -> dict:
         "overlapping_share": overlapping / max(scenes, 1),
         "stacked_scenes": stacked,
         "stacked_share": stacked / max(scenes, 1),
+        "covered_objects": covered,
+        "covered_share": None if covered is None else covered / max(sum(n_objects), 1),
     }
 
 
