@@ -114,3 +114,36 @@ def test_mask_lookup_rounds_to_the_nearest_pixel_and_is_zero_off_the_image() -> 
     assert mask_value_at(mask, float("nan"), 5.0) == 0
     box, mug, pen, _ = _scene("s0").annotation.objects
     assert centre_covered(mask, box) and not centre_covered(mask, mug) and not centre_covered(mask, pen)
+
+
+def _off_grasps(image_id: str) -> ImagePredictions:
+    """The same detections, every top grasp off every object."""
+    dets = [Detection(label=d.label, score=d.score, box=d.box, grasps=np.array([[58.0, 38.0, 8.0, 4.0, 0.0]]),
+                      grasp_scores=d.grasp_scores) for d in _predictions(image_id).detections]
+    return ImagePredictions(image_id=image_id, detections=dets)
+
+
+def test_compare_bootstraps_the_covered_and_the_other_objects(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    root = _folder(tmp_path / "set", ["s0", "s1", "s2"])
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    write_predictions(a, [_off_grasps(i) for i in ("s0", "s1", "s2")])
+    write_predictions(b, [_predictions(i) for i in ("s0", "s1", "s2")])
+    args = ["compare", str(a), str(b), "--data", str(root), "--format", "vmrd", "--resamples", "50"]
+    assert main(args + ["--json"]) == 0
+    metrics = json.loads(capsys.readouterr().out)["metrics"]
+    covered, free = metrics["covered_grasp_accuracy"], metrics["free_grasp_accuracy"]
+    assert (covered["a"], covered["b"], covered["low"], covered["high"]) == (0.0, 1.0, 1.0, 1.0)
+    assert (free["a"], free["b"], free["difference"]) == (0.0, 0.0, 0.0)
+    assert metrics["found_grasp_accuracy"]["b"] == pytest.approx(1 / 3)
+    assert main(args) == 0
+    assert "covered_grasp_accuracy" in capsys.readouterr().out
+
+
+def test_compare_without_masks_has_no_covered_rows(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    root = _folder(tmp_path / "set", ["s0"], with_mask=False)
+    preds = tmp_path / "p.json"
+    write_predictions(preds, [_predictions("s0")])
+    assert main(["compare", str(preds), str(preds), "--data", str(root), "--format", "vmrd", "--resamples", "5",
+                 "--json"]) == 0
+    assert set(json.loads(capsys.readouterr().out)["metrics"]) == {"map_grasp", "map_object",
+                                                                   "found_grasp_accuracy", "grasp_accuracy"}

@@ -50,14 +50,20 @@ class Affiliation:
         return asdict(self)
 
 
-def _share(count: int, total: int) -> float:
-    return count / total if total else float("nan")
+TALLY_FIELDS = ("on_owner", "on_other", "on_background", "covered", "covered_right", "free", "free_right")
+"""What :func:`image_tallies` counts per image: found objects by where their top grasp lies; found
+objects with a covered box centre and how many of their grasps are right; the same for the rest."""
 
 
-def affiliation(dataset: GraspDataset, annotations: Sequence[Annotation], ids: Sequence[str],
-                found: Sequence[FoundObject]) -> Affiliation | None:
-    """The affiliation of the ``found`` objects of the images ``ids`` (annotations in the same order;
-    ``found`` from :func:`roigd.evaluation.scoring.found_objects`).
+def _share(count: float, total: float) -> float:
+    return float(count / total) if total else float("nan")
+
+
+def image_tallies(dataset: GraspDataset, annotations: Sequence[Annotation], ids: Sequence[str],
+                  found: Sequence[FoundObject]) -> np.ndarray | None:
+    """(I, 7) int64: per image of ``ids`` (annotations in the same order) the counts of
+    :data:`TALLY_FIELDS` among its ``found`` objects (from
+    :func:`roigd.evaluation.scoring.found_objects`).
 
     None when ``dataset`` has no instance masks (checked on the first image); a DataError from
     the reader when a mask file of a set that has them is missing or malformed. Reads only the
@@ -65,24 +71,40 @@ def affiliation(dataset: GraspDataset, annotations: Sequence[Annotation], ids: S
     """
     if not ids or dataset.load_mask(ids[0]) is None:
         return None
-    annotation_of = dict(zip(ids, annotations))
+    row_of = {image_id: i for i, image_id in enumerate(ids)}
+    tallies = np.zeros((len(ids), len(TALLY_FIELDS)), dtype=np.int64)
+    column = {name: k for k, name in enumerate(TALLY_FIELDS)}
     mask_id, mask = None, np.zeros((0, 0), dtype=np.int32)
-    where = {"owner": 0, "other": 0, "background": 0}
-    covered = covered_right = free = free_right = 0
     for obj in found:
         if obj.image_id != mask_id:  # found objects come image by image: one mask in memory
             mask_id, mask = obj.image_id, dataset.load_mask(obj.image_id)
-        truth = annotation_of[obj.image_id].objects[obj.position]
+        row = tallies[row_of[obj.image_id]]
+        truth = annotations[row_of[obj.image_id]].objects[obj.position]
         grasps = obj.detection.grasps
         if grasps.shape[0]:
             value = mask_value_at(mask, grasps[0, 0], grasps[0, 1])
-            where["owner" if value == truth.index else "background" if value == 0 else "other"] += 1
+            row[column["on_owner" if value == truth.index else "on_background" if value == 0 else "on_other"]] += 1
         right = top1_correct(grasps[0] if grasps.shape[0] else None, obj.grasps)
-        if centre_covered(mask, truth):
-            covered, covered_right = covered + 1, covered_right + right
-        else:
-            free, free_right = free + 1, free_right + right
-    n = len(found)
-    return Affiliation(found=n, on_owner=_share(where["owner"], n), on_other=_share(where["other"], n),
-                       on_background=_share(where["background"], n), covered=covered,
-                       covered_accuracy=_share(covered_right, covered), free_accuracy=_share(free_right, free))
+        kind = "covered" if centre_covered(mask, truth) else "free"
+        row[column[kind]] += 1
+        row[column[f"{kind}_right"]] += int(right)
+    return tallies
+
+
+def summarize_tallies(tallies: np.ndarray, image_counts: np.ndarray | None = None) -> Affiliation:
+    """The Affiliation of (I, 7) tallies, image i counted ``image_counts[i]`` times (default once)."""
+    weighted = tallies if image_counts is None else tallies * np.asarray(image_counts, dtype=np.int64)[:, None]
+    t = dict(zip(TALLY_FIELDS, weighted.sum(axis=0).tolist()))
+    n = t["covered"] + t["free"]
+    return Affiliation(found=int(n), on_owner=_share(t["on_owner"], n), on_other=_share(t["on_other"], n),
+                       on_background=_share(t["on_background"], n), covered=int(t["covered"]),
+                       covered_accuracy=_share(t["covered_right"], t["covered"]),
+                       free_accuracy=_share(t["free_right"], t["free"]))
+
+
+def affiliation(dataset: GraspDataset, annotations: Sequence[Annotation], ids: Sequence[str],
+                found: Sequence[FoundObject]) -> Affiliation | None:
+    """The affiliation of the ``found`` objects of the images ``ids``; None without instance masks
+    (arguments and errors as :func:`image_tallies`)."""
+    tallies = image_tallies(dataset, annotations, ids, found)
+    return None if tallies is None else summarize_tallies(tallies)

@@ -20,10 +20,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from roigd.evaluation.affiliation import summarize_tallies
 from roigd.evaluation.metrics import Detections, GroundTruth, Judgement, summarize_judgement
 
 METRICS = ("map_grasp", "map_object", "found_grasp_accuracy", "grasp_accuracy")
 """The numbers compared, named as in ``roigd score --json``."""
+AFFILIATION_METRICS = ("covered_grasp_accuracy", "free_grasp_accuracy")
+"""Compared too when both files were judged on a data set with instance masks: the found objects'
+grasp accuracy where another object covers the box centre, and on the rest
+(``affiliation.covered_accuracy`` / ``free_accuracy`` in ``roigd score --json``)."""
 
 
 @dataclass(frozen=True)
@@ -35,10 +40,14 @@ class JudgedImages:
     objects: the detections, the ground truth (image numbers 0..I-1), their
         judgement and the number of class ids; None when the file has no labels
         or boxes (only ``grasp_accuracy`` applies).
+    affiliation: (I, 7) per-image tallies of
+        :func:`roigd.evaluation.affiliation.image_tallies`; None without masks
+        or objects.
     """
 
     top1: np.ndarray
     objects: tuple[Detections, GroundTruth, Judgement, int] | None = None
+    affiliation: np.ndarray | None = None
 
     @property
     def images(self) -> int:
@@ -58,6 +67,9 @@ def resampled_metrics(judged: JudgedImages, counts: np.ndarray) -> dict[str, flo
     result = summarize_judgement(dets, truth, judgement, n_classes, image_counts=counts)
     out.update(map_grasp=result.map_grasp, map_object=result.map_object,
                found_grasp_accuracy=result.found_grasp_accuracy)
+    if judged.affiliation is not None:
+        aff = summarize_tallies(judged.affiliation, counts)
+        out.update(covered_grasp_accuracy=aff.covered_accuracy, free_grasp_accuracy=aff.free_accuracy)
     return out
 
 
@@ -87,7 +99,8 @@ def paired_bootstrap(a: JudgedImages, b: JudgedImages, resamples: int = 1000, se
     """B against A on the same I images, each resample drawing I images with replacement.
 
     Returns metric name -> Difference for the metrics both files have (all of
-    :data:`METRICS` when both score objects, else ``grasp_accuracy``).
+    :data:`METRICS` when both score objects, else ``grasp_accuracy``; and
+    :data:`AFFILIATION_METRICS` when both carry affiliation tallies).
     progress: called with 1 after each resample (a tqdm bar's ``update``).
     Raises ValueError when the two were judged on different numbers of images.
     """
@@ -96,6 +109,8 @@ def paired_bootstrap(a: JudgedImages, b: JudgedImages, resamples: int = 1000, se
     if resamples < 1:
         raise ValueError(f"resamples must be at least 1, got {resamples}")
     names = METRICS if a.objects is not None and b.objects is not None else ("grasp_accuracy",)
+    if a.affiliation is not None and b.affiliation is not None:
+        names += AFFILIATION_METRICS
     ones = np.ones(a.images, dtype=np.int64)
     base_a, base_b = resampled_metrics(a, ones), resampled_metrics(b, ones)
     rng = np.random.default_rng(seed)

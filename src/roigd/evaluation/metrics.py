@@ -141,7 +141,8 @@ def _group_pairs(query_group: np.ndarray, truth_group: np.ndarray) -> _Pairs:
 
 
 def grouped_rectangle_metric(pred: np.ndarray, pred_group: np.ndarray, truth: np.ndarray, truth_group: np.ndarray,
-                             iou_threshold: float = RECT_METRIC_IOU, angle_threshold: float = RECT_METRIC_ANGLE) -> np.ndarray:
+                             iou_threshold: float = RECT_METRIC_IOU,
+                             angle_threshold: float = RECT_METRIC_ANGLE) -> np.ndarray:
     """(P,) bool: each predicted grasp satisfies the rectangle metric against the truth of its group.
 
     pred: (P, 5) grasps, rows of NaN for "no grasp" (False); pred_group: (P,)

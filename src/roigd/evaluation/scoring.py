@@ -42,7 +42,7 @@ from tqdm import tqdm
 
 from roigd.data.base import GraspDataset
 from roigd.errors import DataError
-from roigd.evaluation.affiliation import Affiliation, affiliation
+from roigd.evaluation.affiliation import Affiliation, affiliation, image_tallies
 from roigd.evaluation.bootstrap import JudgedImages
 from roigd.evaluation.metrics import (
     Detections,
@@ -299,4 +299,5 @@ def judge(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
     if not has_label_or_box(predictions):
         return JudgedImages(top1)
     dets, truth, class_ids = _objects(annotations, ids, predictions, source)
-    return JudgedImages(top1, (dets, truth, judge_detections(dets, truth), len(class_ids)))
+    tallies = image_tallies(dataset, annotations, ids, found_objects(annotations, ids, predictions))
+    return JudgedImages(top1, (dets, truth, judge_detections(dets, truth), len(class_ids)), tallies)
