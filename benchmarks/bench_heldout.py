@@ -1,0 +1,99 @@
+"""The shipped ROI-GD against the shipped cascade on held-out synthetic sets, in one command.
+
+Usage: python benchmarks/bench_heldout.py [--data-dir data] [--sets test,test-v2,seed21,single,single-v2]
+                                           [--resamples 1000] [--json]
+
+Makes each set that is not in ``--data-dir`` yet (``roigd synth``, the README's seeds: never used
+in training), runs ``roigd eval`` with the default model and with ``models/cascade-synth.pt``
+(predictions files beside the sets, in ``DATA_DIR/heldout-predictions/``), and ``roigd compare``
+on each pair. Prints one table (mAP with grasp and the lead with its 95% bootstrap interval,
+found-object and top-1 grasp accuracy, and on masked sets the accuracy on objects whose box
+centre another object covers), or with ``--json`` one JSON object. About 15 minutes for the
+five sets on 2 CPU cores, most of it making the sets; a second run reuses them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+CASCADE = REPO / "models" / "cascade-synth.pt"
+
+#: name -> (folder, `roigd synth` arguments); seeds as in the README, none used in training.
+SETS: dict[str, tuple[str, list[str]]] = {
+    "test": ("synth-test", ["--scenes", "300", "--seed", "2", "--overlap", "high"]),
+    "test-v2": ("synth-test-v2", ["--scenes", "300", "--seed", "12", "--overlap", "high"]),
+    "seed21": ("synth-aff21", ["--scenes", "600", "--seed", "21", "--overlap", "high"]),
+    "val-multi": ("synth-val-multi", ["--scenes", "300", "--seed", "8", "--overlap", "high"]),
+    "single": ("synth-single", ["--scenes", "200", "--seed", "4", "--objects", "1-1", "--overlap", "none"]),
+    "single-v2": ("synth-single-v2", ["--scenes", "200", "--seed", "11", "--objects", "1-1", "--overlap", "none"]),
+    "val-single": ("synth-val-single", ["--scenes", "500", "--seed", "7", "--objects", "1-1", "--overlap", "none"]),
+}
+DEFAULT_SETS = "test,test-v2,seed21,single,single-v2"
+ROWS = ("map_grasp", "found_grasp_accuracy", "grasp_accuracy", "covered_grasp_accuracy", "free_grasp_accuracy")
+
+
+def roigd(*args: str) -> str:
+    """Run ``python -m roigd ARGS`` (progress bars to our stderr); its stdout. Exits on failure."""
+    done = subprocess.run([sys.executable, "-m", "roigd", *args], stdout=subprocess.PIPE, text=True)
+    if done.returncode != 0:
+        sys.exit(f"bench_heldout: `roigd {' '.join(args)}` failed (exit {done.returncode})")
+    return done.stdout
+
+
+def heldout(name: str, data_dir: Path, resamples: int) -> dict:
+    """Make set ``name`` if needed, evaluate both shipped models on it and compare them."""
+    folder, synth_args = SETS[name]
+    root = data_dir / folder
+    if not (root / "meta.json").is_file():
+        print(f"making {root}", file=sys.stderr)
+        roigd("synth", str(root), *synth_args, "--workers", "2", "--test-fraction", "1")
+    out = data_dir / "heldout-predictions"
+    out.mkdir(parents=True, exist_ok=True)
+    data = ["--data", str(root), "--format", "vmrd", "--split", "test"]
+    roigd_preds, cascade_preds = out / f"roigd-{name}.json", out / f"cascade-{name}.json"
+    roigd("eval", *data, "--predictions", str(roigd_preds), "--json")
+    roigd("eval", "--checkpoint", str(CASCADE), *data, "--predictions", str(cascade_preds), "--json")
+    compared = json.loads(roigd("compare", str(cascade_preds), str(roigd_preds), *data,
+                                "--resamples", str(resamples), "--json"))
+    return {"set": name, "folder": str(root), "images": compared["images"], "metrics": compared["metrics"]}
+
+
+def _cell(metric: dict | None) -> str:
+    if metric is None or any(metric[k] is None for k in ("a", "b", "low", "high")):
+        return "-"  # not on this set (no masks), or nothing to count (NaN: null in JSON)
+    return (f"{100 * metric['b']:.1f} / {100 * metric['a']:.1f} "
+            f"({100 * metric['difference']:+.1f}, {100 * metric['low']:+.1f}..{100 * metric['high']:+.1f})")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--data-dir", type=Path, default=REPO / "data", help="where the sets are (made if missing)")
+    parser.add_argument("--sets", default=DEFAULT_SETS, help=f"comma-separated, of {', '.join(SETS)}")
+    parser.add_argument("--resamples", type=int, default=1000, help="bootstrap draws of `roigd compare`")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args()
+    names = [n.strip() for n in args.sets.split(",") if n.strip()]
+    unknown = [n for n in names if n not in SETS]
+    if unknown or not names:
+        parser.error(f"--sets: unknown {', '.join(unknown) or '(none given)'}; known: {', '.join(SETS)}")
+    results = [heldout(name, args.data_dir, args.resamples) for name in names]
+    if args.json:
+        print(json.dumps({"roigd": "default model", "cascade": str(CASCADE), "sets": results}))
+        return 0
+    sys.path.insert(0, str(REPO / "src"))
+    from roigd.cli.output import format_table
+
+    rows = [[r["set"], r["images"], *(_cell(r["metrics"].get(m)) for m in ROWS)] for r in results]
+    print("ROI-GD / cascade (ROI-GD - cascade, 95% of bootstrap draws), in %")
+    print(format_table(["set", "images", "mAP with grasp", "found-object grasp acc.", "top-1 grasp acc.",
+                        "covered centre: grasp acc.", "other found: grasp acc."], rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
