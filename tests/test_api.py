@@ -9,7 +9,7 @@ from PIL import Image
 
 from roigd.api import DetectedObject, DetectionResult, Detector
 from roigd.errors import DataError, UsageError
-from roigd.evaluation.predictions import write_predictions, read_predictions
+from roigd.evaluation.predictions import read_predictions, write_predictions
 
 NAMES = ("ball", "mug")
 

@@ -28,7 +28,8 @@ def score_json(capsys: pytest.CaptureFixture, *args: str) -> dict:
     return json.loads(out)
 
 
-@pytest.mark.parametrize("folder, fmt, n_images", [("cornell-samples", "cornell", 2), ("jacquard-samples", "jacquard", 48)])
+@pytest.mark.parametrize("folder, fmt, n_images",
+                         [("cornell-samples", "cornell", 2), ("jacquard-samples", "jacquard", 48)])
 def test_ground_truth_scores_one_on_real_samples(shared_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture,
                                                  folder: str, fmt: str, n_images: int) -> None:
     preds = gt_predictions(shared_data / folder, fmt, tmp_path / "p.json")

@@ -5,8 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from roigd.evaluation.metrics import (Detections, GroundTruth, accuracy, average_precision, evaluate_detections,
-                                      grouped_rectangle_metric, judge_detections, match_detections, top1_correct)
+from roigd.evaluation.metrics import (
+    Detections,
+    GroundTruth,
+    accuracy,
+    average_precision,
+    evaluate_detections,
+    grouped_rectangle_metric,
+    judge_detections,
+    match_detections,
+    top1_correct,
+)
 from roigd.geometry import box_iou, paired_box_iou, paired_rotated_iou, rectangle_metric, rotated_iou
 
 GT_GRASP = np.array([100.0, 100.0, 40.0, 20.0, 0.0])

@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 
 from roigd.errors import DataError
-from roigd.evaluation.predictions import (Detection, ImagePredictions, read_predictions, to_json_dict,
-                                          write_predictions)
+from roigd.evaluation.predictions import Detection, ImagePredictions, read_predictions, to_json_dict, write_predictions
 
 
 def example() -> list[ImagePredictions]:
@@ -126,7 +125,8 @@ BAD_FILES = {
                         r"\.grasps: expected an array, got an object"),
     "negative w": (images({"image": "a", "detections": [good_detection(grasps=[{**good_grasp(), "w": -3}])]}),
                    r"grasps\[0\]: w and h must be >= 0"),
-    "not best first": (images({"image": "a", "detections": [good_detection(grasps=[good_grasp(0.2), good_grasp(0.5)])]}),
+    "not best first": (images({"image": "a",
+                                "detections": [good_detection(grasps=[good_grasp(0.2), good_grasp(0.5)])]}),
                        r"grasps\[1\]: grasps must be best first"),
     "detection not object": (images({"image": "a", "detections": [3]}),
                              r"detections\[0\]: expected an object, got a number"),

@@ -6,13 +6,12 @@ import math
 
 import pytest
 import torch
-
 from torchvision.models.resnet import BasicBlock, Bottleneck
 from torchvision.ops.misc import FrozenBatchNorm2d
 
 from roigd.errors import UsageError
-from roigd.model.config import ModelConfig
 from roigd.model.backbone import norm_layer_factory
+from roigd.model.config import ModelConfig
 from roigd.model.factory import MODEL_KINDS, build_model
 from roigd.model.grasp_head import GraspHead
 

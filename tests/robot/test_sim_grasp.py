@@ -150,5 +150,6 @@ def test_grasps_on_parts_lower_than_the_fingers_reach_are_dropped():
 def test_the_blockage_check_can_be_turned_off(capsys):
     assert main(["sim-grasp", "--oracle", "--trials", "1", "--size", "160x120", "--json", "--no-blockage-check"]) == 0
     assert json.loads(capsys.readouterr().out)["max_blockage"] is None
-    assert main(["sim-grasp", "--oracle", "--trials", "1", "--size", "160x120", "--json", "--max-blockage", "0.01"]) == 0
+    assert main(["sim-grasp", "--oracle", "--trials", "1", "--size", "160x120", "--json",
+                 "--max-blockage", "0.01"]) == 0
     assert json.loads(capsys.readouterr().out)["max_blockage"] == 0.01

@@ -10,8 +10,7 @@ import pytest
 p = pytest.importorskip("pybullet")
 
 from roigd.errors import DataError  # noqa: E402
-from roigd.synth.camera import (  # noqa: E402
-    depth_to_world, look_down_camera, pixels_to_world, world_to_pixels)
+from roigd.synth.camera import depth_to_world, look_down_camera, pixels_to_world, world_to_pixels  # noqa: E402
 from roigd.synth.gripper import Gripper, GripperConfig  # noqa: E402
 from roigd.synth.objects import CATEGORIES, ObjectSpec, make_object, spawn_object  # noqa: E402
 from roigd.synth.pose import grasp_to_pose  # noqa: E402

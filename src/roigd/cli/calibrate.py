@@ -7,8 +7,8 @@ import argparse
 from dataclasses import asdict
 from pathlib import Path
 
-from roigd.cli.output import emit_json, format_table
 from roigd.cli.args import add_checkpoint_arg, add_data_args
+from roigd.cli.output import emit_json, format_table
 from roigd.data.registry import open_dataset
 
 

@@ -26,9 +26,9 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from roigd.api import Detector
-    from roigd.viz import save_png
     from roigd.cli.predict import object_rows
     from roigd.robot.sim_scene import render_one_scene
+    from roigd.viz import save_png
 
     start = time.perf_counter()
     detector = Detector.load(args.checkpoint, device=args.device)

@@ -52,9 +52,9 @@ def register(subparsers) -> None:
     parser.add_argument("--out", type=Path, metavar="DIR", help="write DIR/<stem>.png and DIR/predictions.json")
     parser.add_argument("--min-score", type=float, default=0.3, help="objects drawn and listed from this score (0.3)")
     parser.add_argument("--target", metavar="CLASS",
-                        help="also report the grasp to execute on the best-scored object of this class scoring at least "
-                             "--min-score (the paper's choice: of its grasps scoring > 0.5, the one closest to "
-                             "its box centre)")
+                        help="also report the grasp to execute on the best-scored object of this class "
+                             "scoring at least --min-score (the paper's choice: of its grasps scoring > 0.5, "
+                             "the one closest to its box centre)")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device (default: cpu)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     parser.set_defaults(func=run)
@@ -72,9 +72,9 @@ def _check_args(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from roigd.api import Detector, as_depth, as_rgb, check_class_name
-    from roigd.viz import save_png
     from roigd.evaluation.predictions import to_json_dict, write_predictions
     from roigd.robot.pose import load_intrinsics, result_poses
+    from roigd.viz import save_png
 
     _check_args(args)
     intrinsics = load_intrinsics(args.intrinsics) if args.intrinsics is not None else None

@@ -33,7 +33,8 @@ def register(subparsers) -> None:
                         help="which grasp above --min-score: closest to the object's centre (the paper's) or "
                              "the best-scored (centre)")
     parser.add_argument("--opening-margin", type=float, metavar="M",
-                        help=f"metres added to the predicted opening before the approach (default {DEFAULT_OPENING_MARGIN:g})")
+                        help="metres added to the predicted opening before the approach "
+                             f"(default {DEFAULT_OPENING_MARGIN:g})")
     parser.add_argument("--min-height", type=float, metavar="M",
                         help="skip grasps whose centre lies less than M metres above the floor "
                              f"(default {DEFAULT_MIN_HEIGHT:g}; 0: keep all)")
@@ -50,10 +51,10 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from roigd.api import Detector
-    from roigd.errors import UsageError
-    from roigd.viz import save_png
     from roigd.cli.synth import parse_size
+    from roigd.errors import UsageError
     from roigd.robot.sim_grasp import SimGraspConfig, sim_grasp
+    from roigd.viz import save_png
 
     width, height = parse_size(args.size)
     if args.no_blockage_check and args.max_blockage is not None:

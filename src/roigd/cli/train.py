@@ -45,7 +45,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, help="random seed")
     parser.add_argument("--workers", type=int, help="data-loading processes per training process")
     parser.add_argument("--val-every", type=int, help="validate every N steps (0: only at the end)")
-    parser.add_argument("--val-max-images", type=int, help="validate on at most this many images (evenly spaced over the split)")
+    parser.add_argument("--val-max-images", type=int,
+                        help="validate on at most this many images (evenly spaced over the split)")
     parser.add_argument("--checkpoint-every", type=int, help="write latest.pt every N steps")
     parser.add_argument("--log-every", type=int, help="add a CSV row every N steps")
     parser.add_argument("--no-augment", action="store_true", help="no photometric, flip or rotation changes")
@@ -81,7 +82,8 @@ def run(args: argparse.Namespace) -> int:
 
     model_changes, train_changes = _changes(args)
     request = TrainRequest(data=tuple(args.data), fmt=args.format, out=args.out, model_kind=args.model,
-                           preset=args.preset, resume=args.resume, init=args.init, split=args.split, val_split=args.val_split,
+                           preset=args.preset, resume=args.resume, init=args.init, split=args.split,
+                           val_split=args.val_split,
                            device=args.device, model_changes=model_changes, train_changes=train_changes)
     result = run_training(request)
     if not context_from_env().is_main:

@@ -191,7 +191,8 @@ class ModelConfig:
         if not self.rpn_anchor_sizes or not self.rpn_aspect_ratios:
             raise UsageError("model config: rpn_anchor_sizes and rpn_aspect_ratios must not be empty")
         if self.grasp_positive_iou is not None and not 0.0 < float(self.grasp_positive_iou) <= 1.0:
-            raise UsageError(f"model config: grasp_positive_iou must be in (0, 1] or None, got {self.grasp_positive_iou}")
+            raise UsageError("model config: grasp_positive_iou must be in (0, 1] or None, "
+                             f"got {self.grasp_positive_iou}")
         calibration = self.grasp_score_calibration
         if calibration is not None and (len(calibration) != 2 or not float(calibration[0]) > 0):
             raise UsageError(f"model config: grasp_score_calibration must be (a, b) with a > 0, got {calibration}")

@@ -21,9 +21,8 @@ from torch import nn
 
 from roigd.errors import UsageError
 from roigd.model.cascade import Cascade
-from roigd.model.config import ModelConfig
+from roigd.model.config import MODEL_KINDS, ModelConfig
 from roigd.model.faster_rcnn import FasterRCNNDetector
-from roigd.model.config import MODEL_KINDS
 from roigd.model.fcgn import FCGN
 from roigd.model.roigd_net import ROIGD
 

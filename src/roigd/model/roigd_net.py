@@ -57,8 +57,9 @@ class ROIGD(GeneralizedRCNN):
         self.num_classes = num_classes
         self.config = config
         c4 = parts.backbone_parts.c4_channels
-        self.grasp_head = GraspHead(c4, config.grasp_width(c4), parts.backbone_parts.block, config.grasp_residual_blocks,
-                                    config.grasp_angles, norm_layer_factory(config.head_norm_layer))
+        self.grasp_head = GraspHead(c4, config.grasp_width(c4), parts.backbone_parts.block,
+                                    config.grasp_residual_blocks, config.grasp_angles,
+                                    norm_layer_factory(config.head_norm_layer))
         self.coder = GraspCoder(config.grasp_anchor_size, config.grasp_angles, config.grasp_target_std)
         self.grid = (config.roi_size, config.roi_size)
 

@@ -12,7 +12,8 @@ Each trial, in a fresh pybullet world (:mod:`roigd.robot.sim_scene`):
 3. choose the grasp with :meth:`roigd.api.DetectionResult.grasp_for` (the
    paper's rule) among those whose centre lies ``min_height`` or more above
    the floor (:func:`drop_low_grasps`) and, with ``max_blockage``, whose
-   fingers find room to come down (:mod:`roigd.robot.clearance`); *prediction success*: a grasp was chosen and its centre
+   fingers find room to come down (:mod:`roigd.robot.clearance`); *prediction success*: a grasp was
+   chosen and its centre
    lies on the target's visible mask;
 4. turn it into a 3-D pose from the depth image and the camera
    (:func:`roigd.robot.pose.camera_grasp_pose`, top-down approach in the
@@ -44,8 +45,8 @@ from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_MIN_HEIGHT, DEFAU
 from roigd.robot.pose import Intrinsics, camera_grasp_pose
 from roigd.robot.sim_scene import SCENE_KINDS, TrialScene, build_trial_scene
 from roigd.synth.camera import pixels_to_world
-from roigd.synth.gripper import Gripper, GraspOutcome
 from roigd.synth.grasps import LabelConfig
+from roigd.synth.gripper import GraspOutcome, Gripper
 from roigd.synth.objects import CATEGORIES
 from roigd.synth.pose import PoseConfig
 from roigd.viz import DrawnObject, draw_objects
@@ -240,7 +241,8 @@ def _execute(client: int, trial: TrialScene, grasp: np.ndarray, config: SimGrasp
     except DataError:
         return "no depth", 0.0, False
     gripper = Gripper.create(client, config.labels.gripper)
-    outcome = gripper.execute(pose.matrix, pose.width + config.opening_margin, trial.target_body, list(trial.other_bodies))
+    outcome = gripper.execute(pose.matrix, pose.width + config.opening_margin, trial.target_body,
+                              list(trial.other_bodies))
     return _reason(outcome), outcome.owner_rise, outcome.success
 
 

@@ -57,7 +57,8 @@ def calibrate_checkpoint(source: str | Path, dataset: GraspDataset, split_ids: S
     outcomes = grasp_outcomes(dataset, {p.image_id: p for p in result.predictions}, ids)
     calibration = fit_platt(outcomes.scores, outcomes.right)
     calibrated = apply_platt(outcomes.scores, calibration)
-    save_checkpoint(target, replace(checkpoint, model_config=raw.replace(grasp_score_calibration=calibration).to_dict()))
+    calibrated_config = raw.replace(grasp_score_calibration=calibration).to_dict()
+    save_checkpoint(target, replace(checkpoint, model_config=calibrated_config))
     best = outcomes.best
     return CalibrationResult(calibration=calibration, grasps=int(outcomes.scores.size), objects=outcomes.objects,
                              before=reliability(outcomes.scores, outcomes.right),

@@ -14,7 +14,6 @@ It holds no pickled classes, so it loads with ``torch.load(weights_only=True)``.
 
 from __future__ import annotations
 
-
 import pickle
 import zipfile
 from dataclasses import dataclass, field, replace
