@@ -63,8 +63,21 @@ def test_each_found_object_is_counted_where_its_top_grasp_lies(tmp_path: Path) -
     assert aff.on_owner == pytest.approx(1 / 3) and aff.on_other == pytest.approx(1 / 3)
     assert aff.on_background == pytest.approx(1 / 3)
     assert aff.covered == 2 and aff.covered_accuracy == 1.0  # the box, under the mug
+    assert aff.covered_on_other == 0.0  # its grasp is its own
     assert aff.free_accuracy == 0.0  # the mug (another's grasp) and the pen (off every object)
     assert result.found_grasp_accuracy == pytest.approx(1 / 3)
+
+
+def test_a_covered_object_given_its_neighbours_grasp(tmp_path: Path) -> None:
+    root = _folder(tmp_path / "set", ["s0"])
+    preds = _predictions("s0")
+    box = preds.detections[0]
+    given = Detection(label=box.label, score=box.score, box=box.box, grasps=np.array([OWN_GRASP["mug"]]),
+                      grasp_scores=box.grasp_scores)
+    changed = ImagePredictions(image_id="s0", detections=[given, *preds.detections[1:]])
+    aff = score(open_dataset(root, "vmrd"), {"s0": changed}).affiliation
+    assert aff.covered == 1 and aff.covered_on_other == 1.0 and aff.covered_accuracy == 0.0
+    assert aff.on_other == pytest.approx(2 / 3)  # the box and the mug now hold another's grasp
 
 
 def test_score_prints_the_affiliation_in_tables_and_json(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

@@ -47,7 +47,8 @@ def _affiliation_rows(aff: Affiliation) -> list[list[object]]:
     free = aff.found - aff.covered
     return [["top grasp centred on its own object", aff.on_owner,
              f"found objects; on another {percent(aff.on_other)}, on none {percent(aff.on_background)}"],
-            ["grasp accuracy, box centre on another object", aff.covered_accuracy, f"{aff.covered} found objects"],
+            ["grasp accuracy, box centre on another object", aff.covered_accuracy,
+             f"{aff.covered} found objects; top grasp on another {percent(aff.covered_on_other)}"],
             ["grasp accuracy, the other found objects", aff.free_accuracy, f"{free} found objects"]]
 
 

@@ -11,6 +11,7 @@ sets write ``Masks/<id>.png``) it can be seen directly:
   the image). A detection without grasps counts in none of the three.
 - ``covered``: the found objects whose box-centre pixel shows another object, the case in
   which the grasp closest to the box centre may well be the other object's;
+  ``covered_on_other``: the share of those whose top-1 grasp's centre shows another object;
   ``covered_accuracy`` / ``free_accuracy``: the top-1 rectangle-metric accuracy of those and
   of the other found objects (their weighted mean is ``found_grasp_accuracy``).
 
@@ -43,6 +44,7 @@ class Affiliation:
     on_other: float
     on_background: float
     covered: int
+    covered_on_other: float
     covered_accuracy: float
     free_accuracy: float
 
@@ -50,9 +52,11 @@ class Affiliation:
         return asdict(self)
 
 
-TALLY_FIELDS = ("on_owner", "on_other", "on_background", "covered", "covered_right", "free", "free_right")
+TALLY_FIELDS = ("on_owner", "on_other", "on_background", "covered", "covered_on_other", "covered_right", "free",
+                "free_right")
 """What :func:`image_tallies` counts per image: found objects by where their top grasp lies; found
-objects with a covered box centre and how many of their grasps are right; the same for the rest."""
+objects with a covered box centre, how many of their grasps lie on another object and how many
+are right; the found objects and right grasps of the rest."""
 
 
 def _share(count: float, total: float) -> float:
@@ -61,7 +65,7 @@ def _share(count: float, total: float) -> float:
 
 def image_tallies(dataset: GraspDataset, annotations: Sequence[Annotation], ids: Sequence[str],
                   found: Sequence[FoundObject]) -> np.ndarray | None:
-    """(I, 7) int64: per image of ``ids`` (annotations in the same order) the counts of
+    """(I, 8) int64: per image of ``ids`` (annotations in the same order) the counts of
     :data:`TALLY_FIELDS` among its ``found`` objects (from
     :func:`roigd.evaluation.scoring.found_objects`).
 
@@ -81,23 +85,28 @@ def image_tallies(dataset: GraspDataset, annotations: Sequence[Annotation], ids:
         row = tallies[row_of[obj.image_id]]
         truth = annotations[row_of[obj.image_id]].objects[obj.position]
         grasps = obj.detection.grasps
+        where = None
         if grasps.shape[0]:
             value = mask_value_at(mask, grasps[0, 0], grasps[0, 1])
-            row[column["on_owner" if value == truth.index else "on_background" if value == 0 else "on_other"]] += 1
+            where = "on_owner" if value == truth.index else "on_background" if value == 0 else "on_other"
+            row[column[where]] += 1
         right = top1_correct(grasps[0] if grasps.shape[0] else None, obj.grasps)
         kind = "covered" if centre_covered(mask, truth) else "free"
         row[column[kind]] += 1
         row[column[f"{kind}_right"]] += int(right)
+        if kind == "covered" and where == "on_other":
+            row[column["covered_on_other"]] += 1
     return tallies
 
 
 def summarize_tallies(tallies: np.ndarray, image_counts: np.ndarray | None = None) -> Affiliation:
-    """The Affiliation of (I, 7) tallies, image i counted ``image_counts[i]`` times (default once)."""
+    """The Affiliation of (I, 8) tallies, image i counted ``image_counts[i]`` times (default once)."""
     weighted = tallies if image_counts is None else tallies * np.asarray(image_counts, dtype=np.int64)[:, None]
     t = dict(zip(TALLY_FIELDS, weighted.sum(axis=0).tolist()))
     n = t["covered"] + t["free"]
     return Affiliation(found=int(n), on_owner=_share(t["on_owner"], n), on_other=_share(t["on_other"], n),
                        on_background=_share(t["on_background"], n), covered=int(t["covered"]),
+                       covered_on_other=_share(t["covered_on_other"], t["covered"]),
                        covered_accuracy=_share(t["covered_right"], t["covered"]),
                        free_accuracy=_share(t["free_right"], t["free"]))
 

@@ -40,7 +40,7 @@ class JudgedImages:
     objects: the detections, the ground truth (image numbers 0..I-1), their
         judgement and the number of class ids; None when the file has no labels
         or boxes (only ``grasp_accuracy`` applies).
-    affiliation: (I, 7) per-image tallies of
+    affiliation: (I, 8) per-image tallies of
         :func:`roigd.evaluation.affiliation.image_tallies`; None without masks
         or objects.
     """
