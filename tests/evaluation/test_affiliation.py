@@ -98,6 +98,7 @@ def test_no_masks_no_affiliation(tmp_path: Path) -> None:
     root = _folder(tmp_path / "set", ["s0"], with_mask=False)
     result = score(open_dataset(root, "vmrd"), {"s0": _predictions("s0")})
     assert result.affiliation is None and "affiliation" not in result.to_dict()
+    assert not open_dataset(root, "vmrd").has_masks()
     assert result.found == 3
 
 
@@ -107,6 +108,13 @@ def test_joined_data_sets_read_their_parts_masks(tmp_path: Path) -> None:
     assert joined.load_mask("b/s0").shape == (H, W)
     result = score(joined, {i: _predictions(i) for i in ("a/s0", "b/s0")})
     assert result.affiliation.found == 6 and result.affiliation.covered == 2
+
+
+def test_joined_with_an_unmasked_set_has_no_affiliation(tmp_path: Path) -> None:
+    joined = open_datasets([_folder(tmp_path / "a", ["s0"]), _folder(tmp_path / "b", ["s0"], with_mask=False)], "vmrd")
+    assert not joined.has_masks() and joined.load_mask("b/s0") is None
+    result = score(joined, {i: _predictions(i) for i in ("a/s0", "b/s0")})
+    assert result.affiliation is None and result.found == 6
 
 
 def test_a_missing_or_misfit_mask_is_named(tmp_path: Path) -> None:

@@ -58,6 +58,10 @@ class GraspDataset(ABC):
     def load_sample(self, image_id: str) -> Sample:
         """Image, optional depth and mask, and annotation of one image."""
 
+    def has_masks(self) -> bool:
+        """Whether :meth:`load_mask` gives an instance mask for every image (False by default)."""
+        return False
+
     def load_mask(self, image_id: str) -> np.ndarray | None:
         """The (H, W) int32 instance mask of one image (values: object ``index``, 0 = background),
         or None when the data set has no masks (the default; VMRD-layout sets with ``Masks/`` have them)."""

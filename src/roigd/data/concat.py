@@ -58,6 +58,10 @@ class ConcatGraspDataset(GraspDataset):
         sample = part.load_sample(local)
         return dataclasses.replace(sample, annotation=dataclasses.replace(sample.annotation, image_id=image_id))
 
+    def has_masks(self) -> bool:
+        """True when every joined set has masks."""
+        return all(part.has_masks() for part in self._parts.values())
+
     def load_mask(self, image_id: str) -> np.ndarray | None:
         part, local = self._resolve(image_id)
         return part.load_mask(local)

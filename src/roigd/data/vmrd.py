@@ -375,12 +375,16 @@ class VMRDDataset(GraspDataset):
         """Objects (XML order), grasps with owners, and size of one image; no pixels read."""
         return self._load(image_id)[0]
 
+    def has_masks(self) -> bool:
+        """True when the set has a ``Masks`` folder (then every image needs its mask file)."""
+        return (self.root / MASKS_DIR).is_dir()
+
     def load_mask(self, image_id: str) -> np.ndarray | None:
         """``Masks/<id>.png`` as (H, W) int32 when the ``Masks`` folder exists, else None.
 
         DataError naming the file when it is missing, unreadable or not the annotation's size.
         """
-        if not (self.root / MASKS_DIR).is_dir():
+        if not self.has_masks():
             self.position(image_id)
             return None
         size = tuple(self.load_annotation(image_id).size)

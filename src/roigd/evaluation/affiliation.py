@@ -64,17 +64,14 @@ def _share(count: float, total: float) -> float:
 
 
 def image_tallies(dataset: GraspDataset, annotations: Sequence[Annotation], ids: Sequence[str],
-                  found: Sequence[FoundObject]) -> np.ndarray | None:
+                  found: Sequence[FoundObject]) -> np.ndarray:
     """(I, 8) int64: per image of ``ids`` (annotations in the same order) the counts of
     :data:`TALLY_FIELDS` among its ``found`` objects (from
     :func:`roigd.evaluation.scoring.found_objects`).
 
-    None when ``dataset`` has no instance masks (checked on the first image); a DataError from
-    the reader when a mask file of a set that has them is missing or malformed. Reads only the
-    masks of images with a found object, one at a time.
+    Needs instance masks (``dataset.has_masks()``); a DataError from the reader when a mask file is
+    missing or malformed. Reads only the masks of images with a found object, one at a time.
     """
-    if not ids or dataset.load_mask(ids[0]) is None:
-        return None
     row_of = {image_id: i for i, image_id in enumerate(ids)}
     tallies = np.zeros((len(ids), len(TALLY_FIELDS)), dtype=np.int64)
     column = {name: k for k, name in enumerate(TALLY_FIELDS)}
@@ -110,10 +107,3 @@ def summarize_tallies(tallies: np.ndarray, image_counts: np.ndarray | None = Non
                        covered_accuracy=_share(t["covered_right"], t["covered"]),
                        free_accuracy=_share(t["free_right"], t["free"]))
 
-
-def affiliation(dataset: GraspDataset, annotations: Sequence[Annotation], ids: Sequence[str],
-                found: Sequence[FoundObject]) -> Affiliation | None:
-    """The affiliation of the ``found`` objects of the images ``ids``; None without instance masks
-    (arguments and errors as :func:`image_tallies`)."""
-    tallies = image_tallies(dataset, annotations, ids, found)
-    return None if tallies is None else summarize_tallies(tallies)

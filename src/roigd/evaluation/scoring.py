@@ -42,7 +42,7 @@ from tqdm import tqdm
 
 from roigd.data.base import GraspDataset
 from roigd.errors import DataError
-from roigd.evaluation.affiliation import Affiliation, affiliation, image_tallies
+from roigd.evaluation.affiliation import Affiliation, image_tallies, summarize_tallies
 from roigd.evaluation.bootstrap import JudgedImages
 from roigd.evaluation.metrics import (
     Detections,
@@ -240,14 +240,26 @@ def found_objects(annotations: Sequence[Annotation], ids: Sequence[str],
     match = match_detections(_detections(ids, predictions, class_ids, None), truth)
     rows = _detection_rows(ids, predictions)
     first_row = np.searchsorted(truth.image, np.arange(len(ids)))
+    by_owner = np.argsort(truth.grasp_owner, kind="stable")  # each object's grasps in file order
+    bounds = np.searchsorted(truth.grasp_owner[by_owner], np.arange(truth.boxes.shape[0] + 1))
     found = []
     for i in np.flatnonzero(match.first):
-        own = truth.grasps[truth.grasp_owner == match.gt_index[i]]
+        gt = match.gt_index[i]
+        own = truth.grasps[by_owner[bounds[gt]:bounds[gt + 1]]]
         if own.shape[0]:
             number, det = rows[i]
             found.append(FoundObject(image_id=ids[number], detection=det, grasps=own,
                                      position=int(match.gt_index[i] - first_row[number])))
     return found
+
+
+def _affiliation_tallies(dataset: GraspDataset, annotations: Sequence[Annotation], ids: Sequence[str],
+                         predictions: Mapping[str, ImagePredictions]) -> np.ndarray | None:
+    """Per-image affiliation tallies (:func:`roigd.evaluation.affiliation.image_tallies`) on a data
+    set with instance masks; None (and no work) without them."""
+    if not ids or not dataset.has_masks():
+        return None
+    return image_tallies(dataset, annotations, ids, found_objects(annotations, ids, predictions))
 
 
 def _scored_images(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
@@ -283,9 +295,10 @@ def score(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
     grasp_accuracy = accuracy(per_image.values())
     if not has_label_or_box(predictions):
         return ScoreResult(grasp_accuracy=grasp_accuracy, per_image=per_image, images=len(ids))
+    tallies = _affiliation_tallies(dataset, annotations, ids, predictions)
     return ScoreResult(grasp_accuracy=grasp_accuracy, per_image=per_image, images=len(ids),
                        **_object_scores(annotations, ids, predictions, source),
-                       affiliation=affiliation(dataset, annotations, ids, found_objects(annotations, ids, predictions)))
+                       affiliation=None if tallies is None else summarize_tallies(tallies))
 
 
 def judge(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
@@ -299,5 +312,5 @@ def judge(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
     if not has_label_or_box(predictions):
         return JudgedImages(top1)
     dets, truth, class_ids = _objects(annotations, ids, predictions, source)
-    tallies = image_tallies(dataset, annotations, ids, found_objects(annotations, ids, predictions))
+    tallies = _affiliation_tallies(dataset, annotations, ids, predictions)
     return JudgedImages(top1, (dets, truth, judge_detections(dets, truth), len(class_ids)), tallies)

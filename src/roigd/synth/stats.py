@@ -43,8 +43,8 @@ def dataset_stats(root: str | Path) -> dict:
     dataset = VMRDDataset(root)
     n_objects, per_object, per_graspable = [], [], []
     categories: Counter = Counter()
-    overlapping = stacked = total_grasps = 0
-    covered: int | None = 0
+    overlapping = stacked = total_grasps = covered = 0
+    masked = dataset.has_masks()
     splits = {}
     for name in ("trainval", "test"):
         try:
@@ -61,10 +61,8 @@ def dataset_stats(root: str | Path) -> dict:
         total_grasps += int(ann.grasps.shape[0])
         overlapping += _has_overlap(ann)
         stacked += any(o.parents for o in ann.objects)
-        mask = dataset.load_mask(dataset.ids[i]) if covered is not None else None
-        if mask is None:
-            covered = None
-        else:
+        if masked:
+            mask = dataset.load_mask(dataset.ids[i])
             covered += sum(centre_covered(mask, obj) for obj in ann.objects)
     scenes = len(dataset)
     return {
@@ -82,8 +80,8 @@ def dataset_stats(root: str | Path) -> dict:
         "overlapping_share": overlapping / max(scenes, 1),
         "stacked_scenes": stacked,
         "stacked_share": stacked / max(scenes, 1),
-        "covered_objects": covered,
-        "covered_share": None if covered is None else covered / max(sum(n_objects), 1),
+        "covered_objects": covered if masked else None,
+        "covered_share": covered / max(sum(n_objects), 1) if masked else None,
     }
 
 
