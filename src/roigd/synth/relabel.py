@@ -92,30 +92,30 @@ def labels_with(base: LabelConfig, tries: int, max_per_object: int) -> LabelConf
 def _relabel_one(client: int, src: Path, out: Path, dataset: VMRDDataset, i: int, seed: int,
                  labels: LabelConfig, texture_dir: Path) -> tuple[int, int]:
     """Relabel and write scene ``i``; returns its grasp counts before and after."""
-    old = dataset[i]
-    record = read_scene_record(src, old.image_id)
+    iid = dataset.ids[i]
+    old_grasps, old_mask = dataset.annotation(i).grasps.shape[0], dataset.load_mask(iid)
+    record = read_scene_record(src, iid)
     scene = rebuild_scene(client, record, texture_dir)
     rendering = render(scene)
     visible = sorted((pos for pos, item in enumerate(record["objects"]) if item["index"]),
                      key=lambda pos: record["objects"][pos]["index"])
-    mask = scene_sample(old.image_id, scene, rendering, visible, {}).mask
-    if old.mask is None or old.mask.shape != mask.shape:
-        raise DataError(src / MASKS_DIR / f"{old.image_id}.png", "missing or of another size than the rebuilt scene")
-    changed = int((old.mask != mask).sum())
+    mask = scene_sample(iid, scene, rendering, visible, {}).mask
+    if old_mask is None or old_mask.shape != mask.shape:
+        raise DataError(src / MASKS_DIR / f"{iid}.png", "missing or of another size than the rebuilt scene")
+    changed = int((old_mask != mask).sum())
     if changed > MAX_MASK_PIXELS_CHANGED:
-        raise DataError(src / SCENES_DIR / f"{old.image_id}.json",
+        raise DataError(src / SCENES_DIR / f"{iid}.json",
                         f"the rebuilt scene differs from the written mask in {changed} pixels "
                         "(scene record edited, or written by another version?)")
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(old.image_id), RELABEL_STREAM]))
-    sample = scene_sample(old.image_id, scene, rendering, visible, label_grasps(scene, rendering, visible, rng, labels))
-    iid = old.image_id
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(iid), RELABEL_STREAM]))
+    sample = scene_sample(iid, scene, rendering, visible, label_grasps(scene, rendering, visible, rng, labels))
     for folder, name in ((SCENES_DIR, f"{iid}.json"), (IMAGES_DIR, f"{iid}.jpg"), (DEPTH_DIR, f"{iid}.png"),
                          (MASKS_DIR, f"{iid}.png")):
         if (src / folder / name).is_file():
             atomic_write_bytes(out / folder / name, (src / folder / name).read_bytes())
     atomic_write_text(out / GRASPS_DIR / f"{iid}.txt", grasp_lines(sample.annotation))
     atomic_write_bytes(out / ANNOTATIONS_DIR / f"{iid}.xml", (src / ANNOTATIONS_DIR / f"{iid}.xml").read_bytes())
-    return old.grasps.shape[0], sample.annotation.grasps.shape[0]
+    return old_grasps, sample.annotation.grasps.shape[0]
 
 
 _STATE: dict = {}
