@@ -20,6 +20,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from roigd.cli.output import format_table
+
 REPO = Path(__file__).resolve().parents[1]
 CASCADE = REPO / "models" / "cascade-synth.pt"
 
@@ -85,9 +87,6 @@ def main() -> int:
     if args.json:
         print(json.dumps({"roigd": "default model", "cascade": str(CASCADE), "sets": results}))
         return 0
-    sys.path.insert(0, str(REPO / "src"))
-    from roigd.cli.output import format_table
-
     rows = [[r["set"], r["images"], *(_cell(r["metrics"].get(m)) for m in ROWS)] for r in results]
     print("ROI-GD / cascade (ROI-GD - cascade, 95% of bootstrap draws), in %")
     print(format_table(["set", "images", "mAP with grasp", "found-object grasp acc.", "top-1 grasp acc.",
