@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from roigd.model.grasp_coder import GraspCoder
-from roigd.model.grasp_targets import assign_grasp_targets, grasp_losses, mine_hard_negatives
+from roigd.model.grasp_targets import assign_grasp_targets, grasp_losses, mine_hard_negatives, ranking_loss
 from roigd.model.roigd_net import foreground_grasp_pairs
 
 CODER = GraspCoder(anchor_size=12, num_angles=4, target_std=0.4)
@@ -247,3 +247,30 @@ def test_positive_zone_belongs_to_the_roi_of_the_grasp_and_leaves_the_rest_ignor
     assert not (t.ignore & t.positive).any() and t.ignore[1].any()
     strict = _assign_zone([[35.0, 35.0, 40.0, 10.0, 0.0]], rois=rois, pair_roi=[1], positive_iou=1.0)
     assert torch.equal(strict.positive, _assign([[35.0, 35.0, 40.0, 10.0, 0.0]], rois=rois, pair_roi=[1]).positive)
+
+
+def test_ranking_loss_is_the_softmax_share_of_the_positives() -> None:
+    logits = torch.zeros(2, 4, 2)
+    logits[0, :, 1] = torch.tensor([2.0, 0.0, 1.0, 5.0])  # log-odds 2, 0, 1, 5
+    logits[1, :, 1] = torch.tensor([9.0, 0.0, 0.0, 0.0])
+    positive = torch.tensor([[True, False, False, False], [True, False, False, False]])
+    ignore = torch.tensor([[False, False, False, True], [False, False, False, False]])
+    loss = ranking_loss(logits, positive, ignore)
+    # ROI 0: the ignored anchor (log-odds 5) takes no part: -log(e^2 / (e^2 + e^0 + e^1))
+    expected = -np.log(np.exp(2) / (np.exp(2) + 1 + np.exp(1)))
+    assert abs(loss[0].item() - expected) < 1e-5
+    assert 0.0 < loss[1].item() < 1e-3  # a positive far above the rest costs almost nothing
+
+
+def test_rank_weight_adds_a_named_loss_only_when_asked_and_is_zero_without_positives() -> None:
+    t = _assign([[25.0, 35.0, 20.0, 8.0, 30.0]])
+    logits = torch.randn(1, 196, 2, requires_grad=True)
+    deltas = torch.randn(1, 196, 5)
+    assert set(grasp_losses(logits, deltas, t, 3.0, 10.0)) == {"loss_grasp_cls", "loss_grasp_reg"}
+    ranked = grasp_losses(logits, deltas, t, 3.0, 10.0, rank_weight=0.5)
+    expected = 0.5 * ranking_loss(logits, t.positive, t.ignore).mean()
+    torch.testing.assert_close(ranked["loss_grasp_rank"], expected)
+    ranked["loss_grasp_rank"].backward()
+    assert logits.grad[0, _index(3, 2, 2), 1] < 0  # raising the positive's score lowers the loss
+    empty = grasp_losses(logits, deltas, _assign([]), 3.0, 10.0, rank_weight=0.5)
+    assert empty["loss_grasp_rank"].item() == 0.0

@@ -258,6 +258,17 @@ def test_positive_zone_reaches_the_grasp_losses(kind: str, make_config, scenes) 
         assert torch.equal(paper[name], zoned[name])
 
 
+@pytest.mark.parametrize("kind", ["roigd", "fcgn"])
+def test_rank_weight_adds_only_the_ranking_loss(kind: str, make_config, scenes) -> None:
+    paper, ranked = _losses_before_and_after(kind, make_config(), scenes, grasp_rank_weight=0.5)
+    assert set(ranked) - set(paper) == {"loss_grasp_rank"}
+    assert ranked["loss_grasp_rank"].item() > 0.0 and math.isfinite(ranked["loss_grasp_rank"].item())
+    for name in paper:  # the other losses do not move
+        assert torch.equal(paper[name], ranked[name])
+    with pytest.raises(UsageError, match="grasp_rank_weight"):
+        make_config(grasp_rank_weight=-1.0)
+
+
 def test_positive_iou_must_be_an_iou() -> None:
     for bad in (0.0, -0.1, 1.5):
         with pytest.raises(UsageError, match="grasp_positive_iou"):

@@ -15,7 +15,7 @@ _TRAIN_FIELDS = {"steps": "steps", "epochs": "epochs", "batch_size": "batch_size
                  "val_max_images": "val_max_images", "checkpoint_every": "checkpoint_every",
                  "log_every": "log_every", "warmup_steps": "warmup_steps"}
 _MODEL_FIELDS = {"backbone": "backbone", "input_mode": "input_mode", "min_size": "min_size",
-                 "max_size": "max_size"}
+                 "max_size": "max_size", "grasp_rank_weight": "grasp_rank_weight"}
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -58,6 +58,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--input-mode", choices=INPUT_MODES, help="rgb, rgd or rgbd")
     parser.add_argument("--min-size", type=int, help="shorter input side in pixels")
     parser.add_argument("--max-size", type=int, help="longest input side in pixels")
+    parser.add_argument("--grasp-rank-weight", type=float,
+                        help="weight of the grasp ranking loss (default 0: off, as in the paper)")
     parser.add_argument("--json", action="store_true", help="print one JSON object with the result")
     parser.set_defaults(func=run)
 

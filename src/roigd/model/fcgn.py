@@ -74,7 +74,7 @@ class FCGN(nn.Module):
         grasp_targets = assign_grasp_targets(self.coder, rois, grid, grasps, pair_roi, self.config.positive_angle,
                                               self.config.grasp_ignore_near, self.config.grasp_positive_iou)
         losses = grasp_losses(class_logits, deltas, grasp_targets, self.config.grasp_hard_negative_ratio,
-                              self.config.grasp_reg_weight)
+                              self.config.grasp_reg_weight, self.config.grasp_rank_weight)
         return {name: self.config.grasp_loss_weight * value for name, value in losses.items()}
 
     def all_grasps(self, images: list[Tensor], score_thresh: float | None = None) -> list[ImageGrasps]:

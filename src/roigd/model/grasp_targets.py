@@ -39,6 +39,11 @@ Rules (``docs/method.md``, Training targets):
   the zone trains those anchors to score high *and* to regress onto the grasp
   (as centre sampling does for object detectors). Cell-rule positives keep
   the paper's targets.
+- Optional ranking loss (``rank_weight`` > 0; not in the paper): at test time
+  an object gets the grasp of its highest-scoring anchor, so per ROI with
+  positives ``-log`` of the share of the softmax over the ROI's anchors (of
+  the graspable log-odds) that falls on positives; ignore-zone anchors take
+  no part. Zero when the positives outscore every other anchor by far.
 """
 
 from __future__ import annotations
@@ -198,14 +203,16 @@ def mine_hard_negatives(losses: Tensor, positive: Tensor, ratio: float, ignore: 
 
 
 def grasp_losses(class_logits: Tensor, deltas: Tensor, targets: GraspTargets,
-                 negative_ratio: float, reg_weight: float) -> dict[str, Tensor]:
+                 negative_ratio: float, reg_weight: float, rank_weight: float = 0.0) -> dict[str, Tensor]:
     """ROI-averaged grasp losses ``loss_grasp_cls`` and ``loss_grasp_reg`` (unweighted by lambda).
 
     class_logits (R, A, 2), deltas (R, A, 5). Per ROI with positives,
     L_G = (CE over positives and mined negatives + reg_weight * smooth-L1 over
     positives) / N_G with N_G the number of anchors in the loss; averaged over
-    those ROIs. With no such ROI both losses are exact zeros that still
-    depend on the inputs (so every parameter gets a gradient, as DDP needs).
+    those ROIs. With ``rank_weight`` > 0 also ``loss_grasp_rank``, rank_weight
+    times the ranking loss of the module docstring, averaged over the same
+    ROIs. With no such ROI the losses are exact zeros that still depend on
+    the inputs (so every parameter gets a gradient, as DDP needs).
     """
     positive = targets.positive
     labels = positive.long()
@@ -216,8 +223,25 @@ def grasp_losses(class_logits: Tensor, deltas: Tensor, targets: GraspTargets,
     has_pos = positive.any(dim=1)
     if not bool(has_pos.any()):
         zero = class_logits.sum() * 0.0 + deltas.sum() * 0.0
-        return {"loss_grasp_cls": zero, "loss_grasp_reg": zero.clone()}
+        losses = {"loss_grasp_cls": zero, "loss_grasp_reg": zero.clone()}
+        return {**losses, "loss_grasp_rank": zero.clone()} if rank_weight > 0 else losses
     cls_per_roi = (ce * used).sum(dim=1) / n_g
     reg = F.smooth_l1_loss(deltas, targets.deltas, beta=1.0, reduction="none").sum(dim=-1)
     reg_per_roi = reg_weight * (reg * positive).sum(dim=1) / n_g
-    return {"loss_grasp_cls": cls_per_roi[has_pos].mean(), "loss_grasp_reg": reg_per_roi[has_pos].mean()}
+    losses = {"loss_grasp_cls": cls_per_roi[has_pos].mean(), "loss_grasp_reg": reg_per_roi[has_pos].mean()}
+    if rank_weight > 0:
+        rank = ranking_loss(class_logits[has_pos], positive[has_pos], targets.ignore[has_pos])
+        losses["loss_grasp_rank"] = rank_weight * rank.mean()
+    return losses
+
+
+def ranking_loss(class_logits: Tensor, positive: Tensor, ignore: Tensor) -> Tensor:
+    """Per ROI (R,): ``-log`` of the softmax mass of the positives among the non-ignored anchors.
+
+    class_logits (R, A, 2), positive and ignore (R, A) bool; every ROI needs a
+    positive (positives are never ignored). The softmax is over the log-odds
+    ``logit[graspable] - logit[not]``, the order the test-time scores give.
+    """
+    odds = class_logits[..., 1] - class_logits[..., 0]
+    odds = odds.masked_fill(ignore & ~positive, -float("inf"))
+    return torch.logsumexp(odds, dim=1) - torch.logsumexp(odds.masked_fill(~positive, -float("inf")), dim=1)

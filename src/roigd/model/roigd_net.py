@@ -100,7 +100,7 @@ class ROIGD(GeneralizedRCNN):
                                              self.config.positive_angle,
                                              self.config.grasp_ignore_near, self.config.grasp_positive_iou)
         return grasp_losses(class_logits, deltas, grasp_targets, self.config.grasp_hard_negative_ratio,
-                            self.config.grasp_reg_weight)
+                            self.config.grasp_reg_weight, self.config.grasp_rank_weight)
 
     def _detect(self, features: dict[str, Tensor], proposals: list[Tensor],
                 image_sizes: list[tuple[int, int]]) -> list[dict[str, Tensor]]:
