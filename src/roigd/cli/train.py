@@ -8,12 +8,13 @@ from pathlib import Path
 from roigd.cli.args import add_data_args
 from roigd.cli.output import emit_json, format_table
 from roigd.model.config import BACKBONES, INPUT_MODES, MODEL_KINDS
+from roigd.train.config import TRAIN_ONLY
 from roigd.train.presets import PRESETS
 
 _TRAIN_FIELDS = {"steps": "steps", "epochs": "epochs", "batch_size": "batch_size", "micro_batch": "micro_batch",
                  "lr": "lr", "seed": "seed", "workers": "workers", "val_every": "val_every",
                  "val_max_images": "val_max_images", "checkpoint_every": "checkpoint_every",
-                 "log_every": "log_every", "warmup_steps": "warmup_steps"}
+                 "log_every": "log_every", "warmup_steps": "warmup_steps", "train_only": "train_only"}
 _MODEL_FIELDS = {"backbone": "backbone", "input_mode": "input_mode", "min_size": "min_size",
                  "max_size": "max_size", "grasp_rank_weight": "grasp_rank_weight"}
 
@@ -58,6 +59,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--input-mode", choices=INPUT_MODES, help="rgb, rgd or rgbd")
     parser.add_argument("--min-size", type=int, help="shorter input side in pixels")
     parser.add_argument("--max-size", type=int, help="longest input side in pixels")
+    parser.add_argument("--train-only", choices=TRAIN_ONLY,
+                        help="train only this part (grasp-head: ROI-GD's or FCGN's grasp head; the rest keeps "
+                             "its weights, e.g. when fine-tuning with --init)")
     parser.add_argument("--grasp-rank-weight", type=float,
                         help="weight of the grasp ranking loss (default 0: off, as in the paper)")
     parser.add_argument("--json", action="store_true", help="print one JSON object with the result")

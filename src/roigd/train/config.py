@@ -14,6 +14,7 @@ from roigd.data.transforms import AugmentConfig
 from roigd.errors import UsageError
 
 LR_SCHEDULES = ("constant", "step", "cosine", "inverse")
+TRAIN_ONLY = ("grasp-head",)
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,9 @@ class TrainConfig:
     seed: fixes initial weights, data order, augmentation and sampling.
     workers: data-loading worker processes per training process.
     agnostic_labels: one class ``object`` for every object (single-object sets).
+    train_only: ``None`` (every trainable parameter) or ``"grasp-head"``: only
+        the grasp head of ROI-GD or FCGN learns; the backbone and the detector
+        keep their weights (a grasp-only fine-tune).
     augment: the augmentations (None: none).
     """
 
@@ -68,6 +72,7 @@ class TrainConfig:
     seed: int = 0
     workers: int = 0
     agnostic_labels: bool = False
+    train_only: str | None = None
     augment: AugmentConfig | None = field(default_factory=AugmentConfig)
 
     def __post_init__(self) -> None:
@@ -84,6 +89,9 @@ class TrainConfig:
             raise UsageError(f"train config: lr must be > 0, got {self.lr}")
         if self.micro_batch is not None and (self.micro_batch < 1 or self.batch_size % self.micro_batch):
             raise UsageError(f"train config: micro_batch {self.micro_batch} must divide batch_size {self.batch_size}")
+        if self.train_only is not None and self.train_only not in TRAIN_ONLY:
+            raise UsageError(f"train config: train_only must be one of {', '.join(TRAIN_ONLY)} or None, "
+                             f"got {self.train_only!r}")
         if self.epochs is not None and self.epochs <= 0:
             raise UsageError(f"train config: epochs must be > 0, got {self.epochs}")
 
