@@ -9,6 +9,7 @@ import torch
 
 from roigd.data.torch_dataset import LabelMap
 from roigd.errors import DataError, UsageError
+from roigd.model.factory import build_model
 from roigd.train.checkpoint import load_checkpoint, load_model, save_checkpoint
 from roigd.train.config import TrainConfig
 from roigd.train.loop import TrainOptions, train
@@ -158,3 +159,22 @@ def test_data_loading_workers_do_not_change_the_result(tiny_train, tmp_path):
     train(_spec(tiny_train, val_every=0, steps=2), tiny_train, None, tmp_path / "main", QUIET)
     train(_spec(tiny_train, val_every=0, steps=2, workers=1), tiny_train, None, tmp_path / "worker", QUIET)
     _assert_same_weights(_weights(tmp_path / "main" / "latest.pt"), _weights(tmp_path / "worker" / "latest.pt"))
+
+
+@pytest.mark.parametrize("kind", ["roigd", "fcgn"])
+def test_train_only_the_grasp_head_leaves_the_rest_as_it_started(tiny_train, tmp_path, kind):
+    spec = _spec(tiny_train, kind=kind, val_every=0, steps=2, train_only="grasp-head")
+    train(spec, tiny_train, None, tmp_path / "run", QUIET)
+    torch.manual_seed(spec.train_config.seed)
+    start = build_model(kind, spec.label_map.num_classes, spec.model_config).state_dict()
+    after = _weights(tmp_path / "run" / "latest.pt")
+    moved = {key for key in start if not torch.equal(start[key], after[key])}
+    assert moved and all(key.startswith("grasp_head.") for key in moved)
+
+
+def test_train_only_needs_a_network_with_a_grasp_head(tiny_train, tmp_path):
+    with pytest.raises(UsageError, match="grasp-head"):
+        train(_spec(tiny_train, kind="faster-rcnn", val_every=0, train_only="grasp-head"), tiny_train, None,
+              tmp_path / "run", QUIET)
+    with pytest.raises(UsageError, match="train_only"):
+        TrainConfig(train_only="backbone")
