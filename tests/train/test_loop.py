@@ -174,8 +174,10 @@ def test_train_only_the_grasp_head_leaves_the_rest_as_it_started(tiny_train, tmp
 
 
 def test_train_only_needs_a_network_with_a_grasp_head(tiny_train, tmp_path):
-    with pytest.raises(UsageError, match="grasp-head"):
-        train(_spec(tiny_train, kind="faster-rcnn", val_every=0, train_only="grasp-head"), tiny_train, None,
-              tmp_path / "run", QUIET)
+    for kind in ("faster-rcnn", "cascade"):
+        with pytest.raises(UsageError, match="grasp-head"):
+            train(_spec(tiny_train, kind=kind, val_every=0, train_only="grasp-head"), tiny_train, None,
+                  tmp_path / "run", QUIET)
+        assert not (tmp_path / "run").exists()  # refused before the run folder is written
     with pytest.raises(UsageError, match="train_only"):
         TrainConfig(train_only="backbone")

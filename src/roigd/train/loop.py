@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from roigd.data.base import GraspDataset
 from roigd.data.torch_dataset import GraspTorchDataset, collate
-from roigd.errors import RoigdError, UsageError
+from roigd.errors import RoigdError
 from roigd.model.factory import build_model
 from roigd.train.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from roigd.train.distributed import DistContext, StepBatchSampler, barrier, mean_over_processes, step_seed, step_slots
@@ -101,20 +101,12 @@ def _build(spec: RunSpec, device: torch.device) -> tuple[nn.Module, torch.optim.
     torch.manual_seed(spec.train_config.seed)
     model = build_model(spec.model_kind, spec.label_map.num_classes, spec.model_config).to(device)
     cfg = spec.train_config
-    if cfg.train_only == "grasp-head":
-        freeze_all_but_grasp_head(model, spec.model_kind)
+    if cfg.train_only == "grasp-head":  # RunSpec checked that the network has one
+        model.requires_grad_(False)
+        model.grasp_head.requires_grad_(True)
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
     return model, optimizer
-
-
-def freeze_all_but_grasp_head(model: nn.Module, kind: str) -> None:
-    """Stop every parameter outside ``model.grasp_head`` from learning (ROI-GD and FCGN only)."""
-    head = getattr(model, "grasp_head", None)
-    if kind not in ("roigd", "fcgn") or head is None:
-        raise UsageError(f"--train-only grasp-head needs a roigd or fcgn network, not {kind}")
-    model.requires_grad_(False)
-    head.requires_grad_(True)
 
 
 def _checkpoint(spec: RunSpec, model: nn.Module, optimizer: torch.optim.Optimizer,

@@ -25,6 +25,9 @@ from roigd.train.config import TrainConfig
 
 RUN_FILE = "run.json"
 
+GRASP_HEAD_KINDS = ("roigd", "fcgn")
+"""The networks with a ``grasp_head`` of their own (what ``train_only="grasp-head"`` trains)."""
+
 RESUMABLE_CHANGES = ("steps", "epochs", "val_every", "val_max_images", "val_score", "checkpoint_every",
                      "log_every", "workers")
 """Train-config fields a resumed run may change (they do not change the steps already done)."""
@@ -40,6 +43,9 @@ class RunSpec:
         and its resume.
     init: checkpoint whose network weights the run started from (fine-tuning),
         or None for weights from the seed (and the backbone's ``weights``).
+
+    Raises UsageError when the train config's ``train_only`` names a part the
+    network does not have (checked here, before the run folder is written).
     """
 
     model_kind: str
@@ -48,6 +54,11 @@ class RunSpec:
     label_map: LabelMap
     data: dict[str, Any]
     init: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.train_config.train_only == "grasp-head" and self.model_kind not in GRASP_HEAD_KINDS:
+            raise UsageError(f"--train-only grasp-head needs a {' or '.join(GRASP_HEAD_KINDS)} network, "
+                             f"not {self.model_kind}")
 
     def to_dict(self) -> dict[str, Any]:
         return {"model_kind": self.model_kind, "model_config": self.model_config.to_dict(),
