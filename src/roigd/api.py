@@ -275,7 +275,8 @@ class Detector:
         metres = None if depth is None else as_depth(depth, rgb)
         mode = self.loaded.config.input_mode
         if self.needs_depth and metres is None:
-            raise UsageError(f"this model's input mode is {mode!r}: it needs a depth image (pass depth=...)")
+            raise UsageError(f"this model's input mode is {mode!r}: it needs a depth image "
+                             "(depth=... in Python, --depth on the command line)")
         tensor = compose_input(rgb, metres, mode).to(self.device)
         output = self.loaded.model([tensor])[0]
         predictions = to_image_predictions(output, "image", self.label_map)

@@ -53,6 +53,10 @@ def test_rgbd_widens_the_stem_and_models_run() -> None:
     stem = parts.body[0]._conv_stem
     assert isinstance(stem, efficientnet.SameConv2d) and stem.in_channels == 4
     torch.testing.assert_close(stem.weight[:, 3], stem.weight[:, :3].mean(dim=1))
+    # the widened convolution learns its depth filter; the rest of the frozen stem and stage 1 do not
+    assert stem.weight.requires_grad
+    assert not any(p.requires_grad for n, p in parts.body[0].named_parameters() if not n.startswith("_conv_stem"))
+    assert not any(p.requires_grad for p in parts.body[1].parameters())
     model = build_model("roigd", 2, config).eval()
     with torch.no_grad():
         out = model([torch.rand(4, 100, 120)])

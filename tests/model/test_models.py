@@ -186,6 +186,7 @@ def test_weights_file_is_loaded(tmp_path, make_config) -> None:
     torch.testing.assert_close(conv1.weight[:, :3], resnet.conv1.weight)
     torch.testing.assert_close(conv1.weight[:, 3], resnet.conv1.weight.mean(dim=1))
     assert not any(p.requires_grad for p in body[1].parameters())  # layer1 frozen with weights
+    assert conv1.weight.requires_grad and not body[0][1].weight.requires_grad  # the new depth filter learns
     missing = make_config(weights=str(tmp_path / "missing.pt"))
     with pytest.raises(UsageError, match="not found"):
         build_model("roigd", 2, missing)

@@ -58,6 +58,28 @@ def test_a_fine_tuning_run_learns_and_resumes_with_its_own_settings(source_run, 
     assert json.loads((out / "run.json").read_text())["init"] == str(source_run / "latest.pt")
 
 
+def test_an_rgb_checkpoint_starts_an_rgbd_run(source_run, tiny_vmrd, tmp_path):
+    """--input-mode rgbd from an RGB network: its weights, a depth filter = mean of RGB; then depth is learnt."""
+    init = source_run / "latest.pt"
+    out = tmp_path / "rgbd"
+    assert main(_finetune_args(tiny_vmrd, out, init, 1, "--input-mode", "rgbd", "--lr", "1e-12")) == 0
+    before, after = load_checkpoint(init), load_checkpoint(out / "latest.pt")
+    assert after.model_config["input_mode"] == "rgbd"
+    key = "backbone.0._conv_stem.weight"
+    assert before.model[key].shape[1] == 3 and after.model[key].shape[1] == 4
+    torch.testing.assert_close(after.model[key][:, 3], before.model[key].mean(dim=1), atol=1e-6, rtol=0)
+    for k in before.model:
+        old, new = before.model[k].double(), after.model[k].double()
+        assert torch.allclose(old, new[:, :3] if k == key else new, atol=1e-6, rtol=0), k
+    # with a real learning rate the depth filter (in the otherwise frozen stem) moves
+    learnt = tmp_path / "learnt"
+    assert main(_finetune_args(tiny_vmrd, learnt, init, 2, "--input-mode", "rgbd")) == 0
+    moved = load_checkpoint(learnt / "latest.pt").model[key][:, 3] - before.model[key].mean(dim=1)
+    assert float(moved.abs().max()) > 1e-6
+    # the other way round is refused: an RGB-D network does not fit an RGB run
+    assert main(_finetune_args(tiny_vmrd, tmp_path / "back", out / "latest.pt", 1, "--input-mode", "rgb")) == 2
+
+
 def _write_unknown_class(root) -> None:
     image = np.full((HEIGHT, WIDTH, 3), 90, dtype=np.uint8)
     obj = GraspObject(index=1, name="green", box=np.array([10.0, 10.0, 40.0, 30.0]))

@@ -12,7 +12,11 @@ Weights: ``None`` (random), ``"imagenet"`` through torchvision's weights API
 (``ResNet18_Weights.DEFAULT`` ...; downloads once, so it needs the internet),
 or a path to a torchvision ResNet state dict loaded with ``weights_only=True``.
 For ``rgbd`` input the first convolution is widened to 4 channels after the
-weights are loaded; the depth filter starts as the mean of the RGB filters.
+weights are loaded; the depth filter starts as the mean of the RGB filters, and
+that convolution keeps learning when the stages around it are frozen (a frozen
+depth filter would stay the mean of the RGB ones). A fine-tune from an RGB
+checkpoint (``roigd train --init RGB.pt --input-mode rgbd``) widens the
+checkpoint's filters by the same rule (:mod:`roigd.train.finetune`).
 """
 
 from __future__ import annotations
@@ -89,9 +93,7 @@ def build_efficientnet_lite0(config: ModelConfig, load_weights: bool = True) -> 
     if config.input_mode == "rgbd":
         net.stem._conv_stem = _widen_first_conv(net.stem._conv_stem, config.input_channels)
     stages = [net.stem, *net.stages[: efficientnet.C4_STAGES]]
-    if config.weights is not None:
-        for stage in stages[: 1 + config.frozen_stages]:
-            stage.requires_grad_(False)
+    _freeze(stages, config, net.stem._conv_stem)
     res5 = nn.Sequential(*net.stages[efficientnet.C4_STAGES:], net.head)
     return BackboneParts(body=nn.Sequential(*stages), res5=res5, c4_channels=efficientnet.C4_CHANNELS,
                          c5_channels=efficientnet.C5_CHANNELS, block=BasicBlock)
@@ -111,9 +113,7 @@ def build_resnet(config: ModelConfig, load_weights: bool = True) -> BackbonePart
         resnet.conv1 = _widen_first_conv(resnet.conv1, config.input_channels)
     stages = [nn.Sequential(resnet.conv1, resnet.bn1, resnet.relu, resnet.maxpool),
               resnet.layer1, resnet.layer2, resnet.layer3]
-    if config.weights is not None:
-        for stage in stages[: 1 + config.frozen_stages]:
-            stage.requires_grad_(False)
+    _freeze(stages, config, resnet.conv1)
     block = BasicBlock if config.backbone in ("resnet18", "resnet34") else Bottleneck
     c4 = 256 * block.expansion
     return BackboneParts(body=nn.Sequential(*stages), res5=resnet.layer4,
@@ -145,12 +145,30 @@ def read_state_dict(path: Path) -> dict[str, torch.Tensor]:
     return state
 
 
+def _freeze(stages: list[nn.Module], config: ModelConfig, first_conv: nn.Conv2d) -> None:
+    """Freeze the stem and the first ``frozen_stages`` stages of pretrained weights.
+
+    With ``rgbd`` input the (widened) first convolution stays trainable: its
+    depth filter is new.
+    """
+    if config.weights is None:
+        return
+    for stage in stages[: 1 + config.frozen_stages]:
+        stage.requires_grad_(False)
+    if config.input_mode == "rgbd":
+        first_conv.requires_grad_(True)
+
+
+def widen_rgb_weight(weight: torch.Tensor, in_channels: int) -> torch.Tensor:
+    """(O, 3, k, k) RGB filters -> (O, in_channels, k, k): each extra filter the mean of the RGB ones."""
+    extra = weight.mean(dim=1, keepdim=True).expand(-1, in_channels - weight.shape[1], -1, -1)
+    return torch.cat([weight, extra], dim=1)
+
+
 def _widen_first_conv(conv: nn.Conv2d, in_channels: int) -> nn.Conv2d:
     """A copy of ``conv`` (same class) taking ``in_channels`` inputs; extra filters = mean of RGB."""
     wide = type(conv)(in_channels, conv.out_channels, kernel_size=conv.kernel_size,
                      stride=conv.stride, padding=conv.padding, bias=conv.bias is not None)
     with torch.no_grad():
-        weight = conv.weight
-        extra = weight.mean(dim=1, keepdim=True).expand(-1, in_channels - weight.shape[1], -1, -1)
-        wide.weight.copy_(torch.cat([weight, extra], dim=1))
+        wide.weight.copy_(widen_rgb_weight(conv.weight, in_channels))
     return wide

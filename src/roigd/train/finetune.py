@@ -3,7 +3,13 @@
 ``roigd train --init C`` takes the network, its model settings and its classes
 from ``C``; the optimiser, schedule and training settings are new (from the
 preset and the options given). A ``faster-rcnn`` or ``fcgn`` run may start
-from the detector or grasper of a ``cascade`` checkpoint.
+from the detector or grasper of a ``cascade`` checkpoint. An RGB checkpoint may
+start an RGB-D run (``--input-mode rgbd``): the widened first convolution gets
+a depth filter that is the mean of its RGB filters, the rule used when ImageNet
+weights are widened (:mod:`roigd.model.backbone`). A depth filter of zeros, which
+would keep the RGB network's outputs at the first step, stayed near zero over a
+600-step fine-tune (mean absolute weight 0.008 against 0.45 for the RGB ones):
+the network did not learn to use depth.
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ from torch import nn
 from roigd.data.base import GraspDataset
 from roigd.data.torch_dataset import LabelMap
 from roigd.errors import DataError, UsageError
+from roigd.model.backbone import widen_rgb_weight
 from roigd.model.config import ModelConfig
 from roigd.train.checkpoint import Checkpoint, load_checkpoint
 from roigd.train.combine import PARTS, part_state
@@ -52,11 +59,37 @@ def init_spec_parts(path: Path, kind: str | None, model_changes: dict, train_dat
     return kind, ModelConfig.from_dict(ckpt.model_config).replace(**model_changes), label_map
 
 
-def load_init(path: str | Path, kind: str, model: nn.Module, device: torch.device) -> None:
-    """Load the starting weights of a fine-tuning run into ``model`` (a ``kind`` network)."""
+def with_depth_filters(state: dict[str, torch.Tensor], model: nn.Module) -> dict[str, torch.Tensor]:
+    """``state`` of an RGB network for ``model``, an RGB-D one: depth filters added.
+
+    A convolution weight (O, 3, k, k) where ``model`` has (O, 4, k, k) gets a
+    4th input channel, the mean of its RGB filters (:func:`widen_rgb_weight`);
+    everything else is returned as it is.
+    """
+    own = model.state_dict()
+    out = dict(state)
+    for key, value in state.items():
+        target = own.get(key)
+        if (target is not None and value.dim() == 4 and value.shape[1] == 3 and target.shape[1] == 4
+                and value.shape[0] == target.shape[0] and value.shape[2:] == target.shape[2:]):
+            out[key] = widen_rgb_weight(value, target.shape[1])
+    return out
+
+
+def load_init(path: str | Path, kind: str, model: nn.Module, device: torch.device,
+              input_mode: str | None = None) -> None:
+    """Load the starting weights of a fine-tuning run into ``model`` (a ``kind`` network).
+
+    input_mode: the run's; ``"rgbd"`` from an ``"rgb"`` checkpoint adds
+    depth filters (:func:`with_depth_filters`).
+    """
     ckpt = load_checkpoint(path, map_location=device)
+    state = initial_state(ckpt, kind, path)
+    if input_mode == "rgbd" and ckpt.model_config.get("input_mode", "rgb") == "rgb":
+        state = with_depth_filters(state, model)
     try:
-        model.load_state_dict(initial_state(ckpt, kind, path))
+        model.load_state_dict(state)
     except RuntimeError as exc:
         first = str(exc).strip().splitlines()[0]
         raise DataError(Path(path), f"its weights do not fit this network: {first}") from None
+
