@@ -73,8 +73,10 @@ def test_an_rgb_checkpoint_starts_an_rgbd_run(source_run, tiny_vmrd, tmp_path):
         assert torch.allclose(old, new[:, :3] if k == key else new, atol=1e-6, rtol=0), k
     # with a real learning rate the depth filter (in the otherwise frozen stem) moves
     learnt = tmp_path / "learnt"
-    assert main(_finetune_args(tiny_vmrd, learnt, init, 2, "--input-mode", "rgbd")) == 0
-    moved = load_checkpoint(learnt / "latest.pt").model[key][:, 3] - before.model[key].mean(dim=1)
+    assert main(_finetune_args(tiny_vmrd, learnt, init, 2, "--input-mode", "rgbd", "--depth-encoding", "height")) == 0
+    tuned = load_checkpoint(learnt / "latest.pt")
+    assert tuned.model_config["depth_encoding"] == "height"
+    moved = tuned.model[key][:, 3] - before.model[key].mean(dim=1)
     assert float(moved.abs().max()) > 1e-6
     # the other way round is refused: an RGB-D network does not fit an RGB run
     assert main(_finetune_args(tiny_vmrd, tmp_path / "back", out / "latest.pt", 1, "--input-mode", "rgb")) == 2

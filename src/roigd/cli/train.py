@@ -7,7 +7,7 @@ from pathlib import Path
 
 from roigd.cli.args import add_data_args
 from roigd.cli.output import emit_json, format_table
-from roigd.model.config import BACKBONES, INPUT_MODES, MODEL_KINDS
+from roigd.model.config import BACKBONES, DEPTH_ENCODINGS, INPUT_MODES, MODEL_KINDS
 from roigd.train.config import TRAIN_ONLY
 from roigd.train.presets import PRESETS
 
@@ -15,7 +15,8 @@ _TRAIN_FIELDS = {"steps": "steps", "epochs": "epochs", "batch_size": "batch_size
                  "lr": "lr", "seed": "seed", "workers": "workers", "val_every": "val_every",
                  "val_max_images": "val_max_images", "checkpoint_every": "checkpoint_every",
                  "log_every": "log_every", "warmup_steps": "warmup_steps", "train_only": "train_only"}
-_MODEL_FIELDS = {"backbone": "backbone", "input_mode": "input_mode", "min_size": "min_size",
+_MODEL_FIELDS = {"backbone": "backbone", "input_mode": "input_mode", "depth_encoding": "depth_encoding",
+                 "min_size": "min_size",
                  "max_size": "max_size", "grasp_rank_weight": "grasp_rank_weight"}
 
 
@@ -57,6 +58,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--backbone", choices=BACKBONES, help="ResNet depth")
     parser.add_argument("--weights", help="backbone weights: none, imagenet (needs the internet once) or a file")
     parser.add_argument("--input-mode", choices=INPUT_MODES, help="rgb, rgd or rgbd")
+    parser.add_argument("--depth-encoding", choices=DEPTH_ENCODINGS,
+                        help="depth channel: standardised per image (default) or height above the table")
     parser.add_argument("--min-size", type=int, help="shorter input side in pixels")
     parser.add_argument("--max-size", type=int, help="longest input side in pixels")
     parser.add_argument("--train-only", choices=TRAIN_ONLY,

@@ -21,6 +21,7 @@ from roigd.errors import UsageError
 MODEL_KINDS = ("roigd", "fcgn", "faster-rcnn", "cascade")
 BACKBONES = ("resnet18", "resnet34", "resnet50", "resnet101", "efficientnet_lite0")
 INPUT_MODES = ("rgb", "rgd", "rgbd")
+DEPTH_ENCODINGS = ("standardised", "height")
 OBJECT_HEADS = ("res5", "light")
 NORM_LAYERS = ("auto", "frozen_bn", "bn", "gn")
 
@@ -46,7 +47,11 @@ class ModelConfig:
         input_mode: ``"rgb"``; ``"rgd"`` (R, G and standardised depth in place
             of B, the Jacquard convention); ``"rgbd"`` (4 channels, the first
             convolution widened). Depth is read from image channel 3 (metres,
-            0 where missing) and standardised per image over valid pixels.
+            0 where missing).
+        depth_encoding: how depth becomes a channel: ``"standardised"`` (zero
+            mean, unit variance per image over valid pixels) or ``"height"``
+            (height above the image's dominant plane, the table, in units of
+            2 cm; see :func:`roigd.model.transform.height_above_plane`).
         norm_layer: ``"frozen_bn"`` (torchvision detection default, for
             pretrained weights), ``"bn"``, ``"gn"`` (GroupNorm, 32 groups;
             trains from scratch with small batches) or ``"auto"``: frozen_bn
@@ -127,6 +132,7 @@ class ModelConfig:
     backbone: str = "resnet101"
     weights: str | None = None
     input_mode: str = "rgb"
+    depth_encoding: str = "standardised"
     norm_layer: str = "auto"
     frozen_stages: int = 1
     min_size: int = 600
@@ -181,6 +187,7 @@ class ModelConfig:
     def __post_init__(self) -> None:
         _check_choice("backbone", self.backbone, BACKBONES)
         _check_choice("input_mode", self.input_mode, INPUT_MODES)
+        _check_choice("depth_encoding", self.depth_encoding, DEPTH_ENCODINGS)
         _check_choice("object_head", self.object_head, OBJECT_HEADS)
         _check_choice("norm_layer", self.norm_layer, NORM_LAYERS)
         for name in ("min_size", "max_size", "size_divisible", "roi_size", "grasp_angles",

@@ -9,7 +9,9 @@ batch to a multiple of ``size_divisible``) plus:
   missing). The network sees RGB (``rgb``), R, G, depth (``rgd``) or R, G, B,
   depth (``rgbd``); RGB channels are normalised with the config's
   ``resolved_mean_std``; depth is standardised per image over its valid pixels
-  (zero mean, unit variance; missing pixels become 0).
+  (zero mean, unit variance) or, with ``depth_encoding="height"``, becomes
+  the height above the image's dominant plane (:func:`height_above_plane`);
+  missing pixels become 0.
 - targets: ``grasps`` (G, 5) are resized with ``geometry.scale_grasps``
   semantics (torch twin in :mod:`roigd.model.grasp_coder`).
 - outputs: ``grasps`` (N, K, 5) are mapped back to the original image's pixels
@@ -30,6 +32,12 @@ from roigd.model.grasp_coder import scale_grasps
 
 MIN_DEPTH_STD = 1e-3
 """Metres; depth spread below this is treated as flat (avoids dividing by ~0)."""
+HEIGHT_UNIT = 0.02
+"""Metres of height above the plane per unit of the ``height`` depth channel."""
+HEIGHT_RANGE = (-1.0, 5.0)
+"""The ``height`` channel is clipped to this range (units of ``HEIGHT_UNIT``)."""
+PLANE_TOLERANCE = 0.005
+"""Metres: pixels higher than this above the fitted plane are left out of the next fit."""
 
 
 class GraspRCNNTransform(GeneralizedRCNNTransform):
@@ -40,6 +48,7 @@ class GraspRCNNTransform(GeneralizedRCNNTransform):
                          image_mean=list(config.resolved_mean_std[0]), image_std=list(config.resolved_mean_std[1]),
                          size_divisible=config.size_divisible)
         self.input_mode = config.input_mode
+        self.encode_depth = height_above_plane if config.depth_encoding == "height" else standardise_depth
 
     def normalize(self, image: Tensor) -> Tensor:
         """Network channels of one (C, H, W) image (see the module docstring)."""
@@ -54,7 +63,7 @@ class GraspRCNNTransform(GeneralizedRCNNTransform):
         rgb = (image[:3] - mean) / std
         if self.input_mode == "rgb":
             return rgb
-        depth = standardise_depth(image[3])[None]
+        depth = self.encode_depth(image[3])[None]
         if self.input_mode == "rgd":
             return torch.cat([rgb[:2], depth], dim=0)
         return torch.cat([rgb, depth], dim=0)
@@ -91,3 +100,36 @@ def standardise_depth(depth: Tensor) -> Tensor:
     values = depth[valid]
     std = values.std(unbiased=False).clamp(min=MIN_DEPTH_STD)
     return torch.where(valid, (depth - values.mean()) / std, torch.zeros_like(depth))
+
+
+def height_above_plane(depth: Tensor, rounds: int = 3, stride: int = 4) -> Tensor:
+    """(H, W) depth in metres -> height above the dominant plane, in ``HEIGHT_UNIT``; 0 where missing.
+
+    A plane seen by a pinhole camera has 1/depth affine in the pixel
+    coordinates, so ``1/z = a u + b v + c`` is fitted by least squares on every
+    ``stride``-th pixel, then again ``rounds - 1`` times without the pixels more
+    than ``PLANE_TOLERANCE`` above it (the objects on the table). The height is
+    the plane's depth minus the pixel's (along the optical axis), clipped to
+    ``HEIGHT_RANGE``. Fewer than 3 valid pixels give zeros.
+    """
+    valid = torch.isfinite(depth) & (depth > 0)
+    if int(valid.sum()) < 3:
+        return torch.zeros_like(depth)
+    z = torch.where(valid, depth, torch.ones_like(depth)).double()
+    rows, cols = torch.meshgrid(torch.arange(depth.shape[0], dtype=torch.float64, device=depth.device),
+                                torch.arange(depth.shape[1], dtype=torch.float64, device=depth.device),
+                                indexing="ij")
+    design = torch.stack([cols, rows, torch.ones_like(rows)], dim=-1)  # (H, W, 3)
+    sample = torch.zeros_like(valid)
+    sample[::stride, ::stride] = True
+    keep = sample & valid
+    height = torch.zeros_like(z)
+    for _ in range(rounds):
+        if int(keep.sum()) < 3:
+            break
+        coef = torch.linalg.lstsq(design[keep], (1.0 / z[keep])[:, None]).solution[:, 0]
+        plane_z = 1.0 / (design @ coef).clamp(min=1e-6)
+        height = plane_z - z
+        keep = sample & valid & (height < PLANE_TOLERANCE)
+    out = (height / HEIGHT_UNIT).clamp(*HEIGHT_RANGE).to(depth.dtype)
+    return torch.where(valid, out, torch.zeros_like(depth))
