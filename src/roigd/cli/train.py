@@ -16,8 +16,7 @@ _TRAIN_FIELDS = {"steps": "steps", "epochs": "epochs", "batch_size": "batch_size
                  "val_max_images": "val_max_images", "checkpoint_every": "checkpoint_every",
                  "log_every": "log_every", "warmup_steps": "warmup_steps", "train_only": "train_only"}
 _MODEL_FIELDS = {"backbone": "backbone", "input_mode": "input_mode", "depth_encoding": "depth_encoding",
-                 "min_size": "min_size",
-                 "max_size": "max_size", "grasp_rank_weight": "grasp_rank_weight"}
+                 "min_size": "min_size", "max_size": "max_size", "grasp_rank_weight": "grasp_rank_weight"}
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -76,20 +76,18 @@ def with_depth_filters(state: dict[str, torch.Tensor], model: nn.Module) -> dict
     return out
 
 
-def load_init(path: str | Path, kind: str, model: nn.Module, device: torch.device,
-              input_mode: str | None = None) -> None:
+def load_init(path: str | Path, kind: str, model: nn.Module, device: torch.device) -> None:
     """Load the starting weights of a fine-tuning run into ``model`` (a ``kind`` network).
 
-    input_mode: the run's; ``"rgbd"`` from an ``"rgb"`` checkpoint adds
-    depth filters (:func:`with_depth_filters`).
+    An ``"rgb"`` checkpoint gets depth filters where ``model`` takes RGB-D
+    (:func:`with_depth_filters`; nothing changes for any other network).
     """
     ckpt = load_checkpoint(path, map_location=device)
     state = initial_state(ckpt, kind, path)
-    if input_mode == "rgbd" and ckpt.model_config.get("input_mode", "rgb") == "rgb":
+    if ckpt.model_config.get("input_mode", "rgb") == "rgb":
         state = with_depth_filters(state, model)
     try:
         model.load_state_dict(state)
     except RuntimeError as exc:
         first = str(exc).strip().splitlines()[0]
         raise DataError(Path(path), f"its weights do not fit this network: {first}") from None
-
