@@ -116,20 +116,22 @@ def height_above_plane(depth: Tensor, rounds: int = 3, stride: int = 4) -> Tenso
     if int(valid.sum()) < 3:
         return torch.zeros_like(depth)
     z = torch.where(valid, depth, torch.ones_like(depth)).double()
-    rows, cols = torch.meshgrid(torch.arange(depth.shape[0], dtype=torch.float64, device=depth.device),
-                                torch.arange(depth.shape[1], dtype=torch.float64, device=depth.device),
-                                indexing="ij")
-    design = torch.stack([cols, rows, torch.ones_like(rows)], dim=-1)  # (H, W, 3)
-    sample = torch.zeros_like(valid)
-    sample[::stride, ::stride] = True
-    keep = sample & valid
-    height = torch.zeros_like(z)
+    rows = torch.arange(depth.shape[0], dtype=torch.float64, device=depth.device)[:, None]
+    cols = torch.arange(depth.shape[1], dtype=torch.float64, device=depth.device)[None, :]
+    # the fit sees only every stride-th pixel: (N, 3) design rows u, v, 1 and their depths
+    sub_z, sub_valid = z[::stride, ::stride].reshape(-1), valid[::stride, ::stride].reshape(-1)
+    sub_rows, sub_cols = torch.broadcast_tensors(rows[::stride], cols[:, ::stride])
+    design = torch.stack([sub_cols.reshape(-1), sub_rows.reshape(-1), torch.ones_like(sub_z)], dim=1)
+    keep, coef = sub_valid, None
     for _ in range(rounds):
         if int(keep.sum()) < 3:
             break
-        coef = torch.linalg.lstsq(design[keep], (1.0 / z[keep])[:, None]).solution[:, 0]
-        plane_z = 1.0 / (design @ coef).clamp(min=1e-6)
-        height = plane_z - z
-        keep = sample & valid & (height < PLANE_TOLERANCE)
+        coef = torch.linalg.lstsq(design[keep], (1.0 / sub_z[keep])[:, None]).solution[:, 0]
+        sub_height = 1.0 / (design @ coef).clamp(min=1e-6) - sub_z
+        keep = sub_valid & (sub_height < PLANE_TOLERANCE)
+    if coef is None:
+        height = torch.zeros_like(z)
+    else:  # the last plane, once, at every pixel
+        height = 1.0 / (coef[0] * cols + coef[1] * rows + coef[2]).clamp(min=1e-6) - z
     out = (height / HEIGHT_UNIT).clamp(*HEIGHT_RANGE).to(depth.dtype)
     return torch.where(valid, out, torch.zeros_like(depth))
