@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
+from roigd.data.torch_dataset import LabelMap
+from roigd.errors import UsageError
 from roigd.model.cascade import assign_closest_grasps
 from roigd.model.factory import build_model
 from roigd.model.fcgn import ImageGrasps
+from roigd.train.evaluate import to_image_predictions
 
 
 def test_each_object_takes_the_grasp_closest_to_its_centre() -> None:
@@ -53,3 +57,49 @@ def test_cascade_uses_only_fcgn_grasps_above_the_threshold(make_config, scenes, 
         near_first = (centres - 5.0).norm(dim=1) <= (centres - 100.0).norm(dim=1)
         expected = torch.where(near_first, 5.0, 100.0)
         torch.testing.assert_close(det["grasps"][:, 0, 0], expected)
+
+
+def _two_candidate_cascade(make_config, monkeypatch, **changes):
+    """A cascade whose FCGN offers, for every image, a weak grasp inside it and a strong one far outside."""
+    model = build_model("cascade", 2, make_config(box_score_thresh=0.0, cascade_grasp_thresh=0.25,
+                                                  **changes)).eval()
+    candidates = ImageGrasps(grasps=torch.tensor([[900.0, 900.0, 10.0, 5.0, 45.0], [50.0, 50.0, 10.0, 5.0, 0.0]]),
+                             scores=torch.tensor([0.9, 0.3]))
+    monkeypatch.setattr(model.grasper, "all_grasps", lambda imgs, score_thresh=None: [candidates for _ in imgs])
+    return model
+
+
+def test_the_paper_s_rule_gives_each_object_its_closest_grasp_even_in_the_predictions_file(
+        make_config, scenes, monkeypatch) -> None:
+    images, _ = scenes
+    model = _two_candidate_cascade(make_config, monkeypatch)
+    assert model.config.cascade_grasp_rule == "closest"
+    with torch.no_grad():
+        out = model(images)
+    label_map = LabelMap(("a", "b"))
+    for k, det in enumerate(out):
+        n = det["boxes"].shape[0]
+        assert n > 0 and det["grasps"].shape == (n, 1, 5) and det["grasp_scores"].shape == (n, 1)
+        torch.testing.assert_close(det["grasps"][:, 0, 0], torch.full((n,), 50.0))  # the closest, the weaker
+        # Converting to a predictions file (which orders grasps best first) keeps the paper's choice:
+        # sorting the grasps by score made the cascade's top grasp the best-scored of its five nearest.
+        predictions = to_image_predictions(det, f"img{k}", label_map)
+        order = torch.argsort(-det["scores"], stable=True)
+        tops = torch.tensor([d.grasps[0, 0] for d in predictions.detections], dtype=torch.float32)
+        torch.testing.assert_close(tops, det["grasps"][order, 0, 0])
+
+
+def test_best_of_closest_puts_the_best_scored_nearby_grasp_first(make_config, scenes, monkeypatch) -> None:
+    images, _ = scenes
+    model = _two_candidate_cascade(make_config, monkeypatch, cascade_grasp_rule="best-of-closest", grasp_top_k=2)
+    with torch.no_grad():
+        out = model(images)
+    for det in out:
+        assert det["grasps"].shape[1] == 2
+        torch.testing.assert_close(det["grasps"][:, 0, 0], torch.full((det["boxes"].shape[0],), 900.0))
+        torch.testing.assert_close(det["grasp_scores"], torch.tensor([[0.9, 0.3]]).expand(det["boxes"].shape[0], 2))
+
+
+def test_unknown_grasp_rule_is_refused(make_config) -> None:
+    with pytest.raises(UsageError, match="cascade_grasp_rule must be one of closest, best-of-closest"):
+        make_config(cascade_grasp_rule="nearest")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 
 import pytest
@@ -27,13 +28,15 @@ def test_replay_is_the_cascade_at_that_threshold(tmp_path, tiny_vmrd) -> None:
     outputs = _run_once(loaded, torch_set, 0.0, progress=False)
     scores = torch.cat([o.scores for o in outputs])
     assert scores.numel() > 0
-    for threshold in (0.0, float(scores.median()), float(scores.max())):
+    for threshold, rule in itertools.product((0.0, float(scores.median()), float(scores.max())),
+                                             ("closest", "best-of-closest")):
         combine_cascade(source, source, tmp_path / "t.pt", grasp_thresh=threshold)
         model = load_model(tmp_path / "t.pt").model
+        model.config = model.config.replace(cascade_grasp_rule=rule)
         for i, out in enumerate(outputs):
             with torch.no_grad():
                 direct = model([torch_set[i][0]])[0]
-            replayed = replay_cascade(out, threshold, loaded.config.grasp_top_k)
+            replayed = replay_cascade(out, threshold, model.config)
             assert direct.keys() == replayed.keys()
             for key in direct:
                 torch.testing.assert_close(direct[key], replayed[key])
@@ -92,3 +95,27 @@ def test_cli_json(tmp_path, tiny_vmrd, capsys) -> None:
     out = json.loads(capsys.readouterr().out)
     assert out["kind"] == "cascade" and len(out["rows"]) == 46 and out["before"] == 0.25
     assert load_checkpoint(tmp_path / "out.pt").model_config["cascade_grasp_thresh"] == out["threshold"]
+
+
+def test_the_threshold_is_chosen_for_the_rule_asked_for(tmp_path, tiny_vmrd, capsys) -> None:
+    source = _save(tmp_path / "cascade.pt", "cascade", 0, 3, box_score_thresh=0.0)
+    data = VMRDDataset(tiny_vmrd, split=None)
+    paper = choose_cascade_threshold(source, data, data.split_ids("test"), tmp_path / "paper.pt", progress=False)
+    best = choose_cascade_threshold(source, data, data.split_ids("test"), tmp_path / "best.pt", progress=False,
+                                    rule="best-of-closest")
+    assert paper.rule == "closest" and best.rule == "best-of-closest"
+    assert load_checkpoint(tmp_path / "paper.pt").model_config.get("cascade_grasp_rule", "closest") == "closest"
+    assert load_checkpoint(tmp_path / "best.pt").model_config["cascade_grasp_rule"] == "best-of-closest"
+    # Each row is the mAP with grasp the written model gets at that threshold under its own rule.
+    loaded = load_model(tmp_path / "best.pt")
+    assert loaded.config.cascade_grasp_rule == "best-of-closest"
+    assert main(["calibrate", "--checkpoint", str(source), "--data", str(tiny_vmrd), "--format", "vmrd",
+                 "--split", "test", "--grasp-rule", "best-of-closest", str(tmp_path / "cli.pt"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["rule"] == "best-of-closest"
+    assert [r["map_grasp"] for r in out["rows"]] == [r.map_grasp for r in best.rows]
+    roigd = _save(tmp_path / "roigd.pt", "roigd", 0, 1)
+    assert main(["calibrate", "--checkpoint", str(roigd), "--data", str(tiny_vmrd), "--format", "vmrd",
+                 "--grasp-rule", "closest", str(tmp_path / "r.pt")]) == 2
+    assert "--grasp-rule is for a cascade" in capsys.readouterr().err
+    assert not (tmp_path / "r.pt").exists()

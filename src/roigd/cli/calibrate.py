@@ -10,6 +10,8 @@ from pathlib import Path
 from roigd.cli.args import add_checkpoint_arg, add_data_args
 from roigd.cli.output import emit_json, format_table
 from roigd.data.registry import open_dataset
+from roigd.errors import UsageError
+from roigd.model.config import CASCADE_GRASP_RULES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -21,11 +23,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "often a grasp is right, so the paper's 0.5 threshold means 'more likely right than "
                     "wrong'. Rankings and mAP do not change. Cascade: try every FCGN score threshold of "
                     "0.05, 0.06, ..., 0.50 and write the checkpoint with the one of the highest mAP with "
-                    "grasp (ties: the closest to the paper's 0.25).")
+                    "grasp (ties: the closest to the paper's 0.25), for the checkpoint's grasp rule or --grasp-rule.")
     add_checkpoint_arg(parser, help="ROI-GD or cascade checkpoint", required=True)
     add_data_args(parser, "data set folder (held-out images)")
     parser.add_argument("--split", default="all", help="split to fit on (default: all; 'all' for every image)")
     parser.add_argument("out", type=Path, help="calibrated checkpoint to write")
+    parser.add_argument("--grasp-rule", choices=CASCADE_GRASP_RULES,
+                        help="cascade only: the rule that gives objects their grasps, written with the threshold "
+                             "(closest: the paper's, the one closest to the box centre; best-of-closest: the "
+                             "best-scored of the grasp_top_k closest); default: the checkpoint's")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     parser.set_defaults(func=run)
 
@@ -43,6 +49,8 @@ def run(args: argparse.Namespace) -> int:
     checkpoint = load_checkpoint(args.checkpoint)
     if checkpoint.model_kind == "cascade":
         return _run_cascade(args, dataset, split_ids, checkpoint)
+    if args.grasp_rule is not None:
+        raise UsageError(f"--grasp-rule is for a cascade; {args.checkpoint} is a {checkpoint.model_kind} model")
     result = calibrate_checkpoint(args.checkpoint, dataset, split_ids, args.out, progress=not args.json,
                                   checkpoint=checkpoint)
     if args.json:
@@ -63,11 +71,12 @@ def _run_cascade(args: argparse.Namespace, dataset, split_ids, checkpoint) -> in
     from roigd.train.cascade_threshold import choose_cascade_threshold
 
     choice = choose_cascade_threshold(args.checkpoint, dataset, split_ids, args.out, progress=not args.json,
-                                      checkpoint=checkpoint)
+                                      checkpoint=checkpoint, rule=args.grasp_rule)
     if args.json:
         emit_json({"kind": "cascade", **asdict(choice), "out": str(args.out)})
         return 0
-    print(f"{args.out}: cascade grasp threshold {choice.threshold:g} (was {choice.before:g}), chosen on "
+    print(f"{args.out}: cascade grasp threshold {choice.threshold:g} (was {choice.before:g}) for the "
+          f"{choice.rule} rule, chosen on "
           f"{len(dataset.ids) if split_ids is None else len(split_ids)} images by mAP with grasp")
     print(format_table(["threshold", "mAP with grasp", "found-object grasp accuracy"],
                        [[r.threshold, r.map_grasp, r.found_grasp_accuracy] for r in choice.rows]))

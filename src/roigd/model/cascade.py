@@ -2,10 +2,12 @@
 
 Two networks, two backbone passes. Each detected object takes, among FCGN's
 grasps with graspable score > ``cascade_grasp_thresh`` (0.25), the one whose
-centre is closest to the object's box centre (``docs/method.md``, Baseline).
-``grasps`` (N, K, 5) lists the K = min(``grasp_top_k``, M) closest such grasps,
-closest first (so the top-1 grasp is the paper's choice), ``grasp_scores``
-(N, K) their FCGN scores; with no grasp above the threshold K is 0.
+centre is closest to the object's box centre (``docs/method.md``, Baseline;
+``cascade_grasp_rule="closest"``): ``grasps`` (N, 1, 5) that grasp and
+``grasp_scores`` (N, 1) its FCGN score. With ``"best-of-closest"`` (not in
+the paper) ``grasps`` (N, K, 5) are the K = min(``grasp_top_k``, M) closest
+such grasps, best-scored first, so the top grasp is the best-scored of the
+nearby ones. With no grasp above the threshold K is 0.
 
 Shape shorthand: N objects, M candidate grasps of an image, K grasps kept.
 
@@ -43,17 +45,24 @@ class Cascade(nn.Module):
             return {**{f"det_{k}": v for k, v in det.items()}, **{f"fcgn_{k}": v for k, v in fcgn.items()}}
         detections = self.detector(images)
         candidates = self.grasper.all_grasps(images, score_thresh=self.config.cascade_grasp_thresh)
-        return [attach_closest_grasps(det, found.grasps, found.scores, self.config.grasp_top_k)
+        return [attach_closest_grasps(det, found.grasps, found.scores, self.config)
                 for det, found in zip(detections, candidates)]
 
 
 def attach_closest_grasps(detections: dict[str, Tensor], grasps: Tensor, scores: Tensor,
-                          top_k: int) -> dict[str, Tensor]:
+                          config: ModelConfig) -> dict[str, Tensor]:
     """One image's detector output with ``grasps`` / ``grasp_scores`` from the candidates (M, 5), (M,).
 
-    The cascade's eval output for that image (:func:`assign_closest_grasps`).
+    The cascade's eval output for that image under ``config.cascade_grasp_rule``
+    (see the module docstring; :func:`assign_closest_grasps`).
     """
+    best_of_closest = config.cascade_grasp_rule == "best-of-closest"
+    top_k = config.grasp_top_k if best_of_closest else 1
     closest, closest_scores = assign_closest_grasps(detections["boxes"], grasps, scores, top_k)
+    if best_of_closest:
+        order = torch.sort(closest_scores, dim=1, descending=True, stable=True).indices
+        closest = torch.gather(closest, 1, order[..., None].expand(-1, -1, 5))
+        closest_scores = torch.gather(closest_scores, 1, order)
     return {**detections, "grasps": closest, "grasp_scores": closest_scores}
 
 

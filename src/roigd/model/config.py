@@ -23,6 +23,7 @@ BACKBONES = ("resnet18", "resnet34", "resnet50", "resnet101", "efficientnet_lite
 INPUT_MODES = ("rgb", "rgd", "rgbd")
 DEPTH_ENCODINGS = ("standardised", "height")
 OBJECT_HEADS = ("res5", "light")
+CASCADE_GRASP_RULES = ("closest", "best-of-closest")
 NORM_LAYERS = ("auto", "frozen_bn", "bn", "gn")
 
 #: ImageNet statistics of the RGB channels (torchvision's).
@@ -126,7 +127,12 @@ class ModelConfig:
     FCGN and the cascade
         fcgn_top_k: grasps FCGN returns per image, best first.
         cascade_grasp_thresh: the cascade keeps FCGN grasps with a graspable
-            score above this (0.25) and gives each object the closest.
+            score above this (0.25).
+        cascade_grasp_rule: how the cascade gives each object grasps from
+            those: ``closest``, the paper's (the one grasp whose centre is
+            closest to the object's box centre), or ``best-of-closest`` (not
+            in the paper: the ``grasp_top_k`` closest, best-scored first, so
+            its top grasp is the best-scored of the nearby ones).
     """
 
     backbone: str = "resnet101"
@@ -183,6 +189,7 @@ class ModelConfig:
 
     fcgn_top_k: int = 100
     cascade_grasp_thresh: float = 0.25
+    cascade_grasp_rule: str = "closest"
 
     def __post_init__(self) -> None:
         _check_choice("backbone", self.backbone, BACKBONES)
@@ -190,6 +197,7 @@ class ModelConfig:
         _check_choice("depth_encoding", self.depth_encoding, DEPTH_ENCODINGS)
         _check_choice("object_head", self.object_head, OBJECT_HEADS)
         _check_choice("norm_layer", self.norm_layer, NORM_LAYERS)
+        _check_choice("cascade_grasp_rule", self.cascade_grasp_rule, CASCADE_GRASP_RULES)
         for name in ("min_size", "max_size", "size_divisible", "roi_size", "grasp_angles",
                      "detections_per_img", "grasp_top_k", "fcgn_top_k",
                      "rpn_post_nms_top_n_test", "rpn_post_nms_top_n_train"):

@@ -48,11 +48,13 @@ class ThresholdRow:
 
 @dataclass(frozen=True)
 class ThresholdChoice:
-    """threshold: the chosen one; before: the checkpoint's own; rows: every threshold tried."""
+    """threshold: the chosen one; before: the checkpoint's own; rows: every threshold tried;
+    rule: the grasp rule it was chosen for (``ModelConfig.cascade_grasp_rule``)."""
 
     threshold: float
     before: float
     rows: list[ThresholdRow]
+    rule: str = "closest"
 
 
 @dataclass
@@ -76,21 +78,24 @@ def _run_once(loaded: LoadedModel, dataset: GraspTorchDataset, lowest: float, pr
     return out
 
 
-def replay_cascade(outputs: _ImageOutputs, threshold: float, top_k: int) -> dict[str, torch.Tensor]:
-    """The cascade's eval output for one image at ``threshold`` (its forward's closest-grasp rule)."""
+def replay_cascade(outputs: _ImageOutputs, threshold: float, config: ModelConfig) -> dict[str, torch.Tensor]:
+    """The cascade's eval output for one image at ``threshold`` (its forward's rule, ``config``'s)."""
     keep = outputs.scores > threshold
-    return attach_closest_grasps(outputs.detections, outputs.grasps[keep], outputs.scores[keep], top_k)
+    return attach_closest_grasps(outputs.detections, outputs.grasps[keep], outputs.scores[keep], config)
 
 
 def choose_cascade_threshold(source: str | Path, dataset: GraspDataset, split_ids: Sequence[str] | None,
                              target: str | Path, grid: Sequence[float] = DEFAULT_GRID,
-                             progress: bool = True, checkpoint: Checkpoint | None = None) -> ThresholdChoice:
+                             progress: bool = True, checkpoint: Checkpoint | None = None,
+                             rule: str | None = None) -> ThresholdChoice:
     """Pick the cascade checkpoint ``source``'s grasp threshold on ``split_ids``, write ``target``.
 
-    ``target`` is ``source`` with ``cascade_grasp_thresh`` set (weights and
-    everything else unchanged). ``checkpoint``: ``source`` already loaded
-    (read from ``source`` when None). UsageError for a model other than the
-    cascade, a data set without objects, or an empty or out-of-range grid.
+    ``target`` is ``source`` with ``cascade_grasp_thresh`` set (and
+    ``cascade_grasp_rule`` when ``rule`` is given: the threshold is chosen for
+    that rule; None keeps the checkpoint's); weights and everything else
+    unchanged. ``checkpoint``: ``source`` already loaded (read from ``source``
+    when None). UsageError for a model other than the cascade, a data set
+    without objects, an unknown rule, or an empty or out-of-range grid.
     """
     checkpoint = load_checkpoint(source) if checkpoint is None else checkpoint
     if checkpoint.model_kind != "cascade":
@@ -102,6 +107,9 @@ def choose_cascade_threshold(source: str | Path, dataset: GraspDataset, split_id
     grid = sorted({float(t) for t in grid})
     if not grid or grid[0] < 0.0 or grid[-1] >= 1.0:
         raise UsageError(f"thresholds must lie in [0, 1), got {grid}")
+    config = ModelConfig.from_dict(checkpoint.model_config)
+    if rule is not None:
+        config = config.replace(cascade_grasp_rule=rule)
     loaded = model_from_checkpoint(checkpoint, source=source)
     part = dataset if split_ids is None else dataset.subset(split_ids)
     torch_set = GraspTorchDataset(part, loaded.label_map, loaded.config.input_mode, with_targets=False)
@@ -110,14 +118,14 @@ def choose_cascade_threshold(source: str | Path, dataset: GraspDataset, split_id
     rows = []
     for threshold in tqdm(grid, desc="thresholds", file=sys.stderr, disable=not progress, leave=False):
         predictions: dict[str, ImagePredictions] = {
-            image_id: to_image_predictions(replay_cascade(out, threshold, loaded.config.grasp_top_k), image_id,
+            image_id: to_image_predictions(replay_cascade(out, threshold, config), image_id,
                                            loaded.label_map)
             for image_id, out in zip(ids, outputs)}
         result = score(dataset, predictions, ids)
         rows.append(ThresholdRow(threshold=threshold, map_grasp=float(result.map_grasp),
                                  found_grasp_accuracy=float(result.found_grasp_accuracy)))
     best = max(rows, key=lambda r: (r.map_grasp, -abs(r.threshold - PAPER_THRESHOLD)))
-    config = ModelConfig.from_dict(checkpoint.model_config)
     save_checkpoint(target, replace(checkpoint,
                                     model_config=config.replace(cascade_grasp_thresh=best.threshold).to_dict()))
-    return ThresholdChoice(threshold=best.threshold, before=config.cascade_grasp_thresh, rows=rows)
+    return ThresholdChoice(threshold=best.threshold, before=config.cascade_grasp_thresh, rows=rows,
+                           rule=config.cascade_grasp_rule)
