@@ -145,6 +145,22 @@ def test_grasp_for_leaves_out_objects_below_the_object_score_bound():
     assert result.grasp_for("mug", min_object_score=0.5).obj is mug
 
 
+def test_best_grasp_takes_the_highest_object_score_times_grasp_score():
+    sure_mug = _obj("mug", 0.9, [0, 0, 100, 100], [[50, 50, 20, 10, 0], [40, 40, 20, 10, 0]], [0.3, 0.2])
+    ball = _obj("ball", 0.7, [0, 0, 10, 10], [[5, 5, 4, 4, 0]], [0.8])
+    bare = _obj("mug", 0.99, [0, 0, 10, 10], np.zeros((0, 5)), [])
+    result = DetectionResult(objects=[bare, sure_mug, ball], image=np.zeros((100, 100, 3), np.uint8), depth=None,
+                             class_names=NAMES)
+    choice = result.best_grasp()
+    assert choice.obj is ball and choice.score == pytest.approx(0.8) and choice.above_threshold
+    np.testing.assert_allclose(choice.grasp, [5, 5, 4, 4, 0])
+    only_mug = result.best_grasp(min_object_score=0.8)  # the ball is left out; the mug's best grasp, under 0.5
+    assert only_mug.obj is sure_mug and not only_mug.above_threshold
+    np.testing.assert_allclose(only_mug.grasp, [50, 50, 20, 10, 0])
+    assert result.best_grasp(min_object_score=0.95) is None  # the one object left has no grasp
+    assert DetectionResult([], result.image, None, NAMES).best_grasp() is None
+
+
 def test_detector_is_exported_at_the_top_level() -> None:
     import roigd
 

@@ -9,6 +9,7 @@ Usage::
     for obj in result.objects:             # best-scored first
         print(obj.name, obj.score, obj.box, obj.grasps[0])
     choice = result.grasp_for("mug")       # the paper's rule; None when there is no mug
+    any_choice = result.best_grasp()       # any object: the highest object score x grasp score
     result.draw().save("table-grasps.png")
 
 Images: (H, W, 3) uint8 RGB, (H, W) uint8 grey, (H, W, 4) uint8 RGBA (alpha is
@@ -32,12 +33,15 @@ from PIL import Image
 from roigd.data.io import check_same_size, read_depth_png_mm, read_depth_tiff, read_rgb
 from roigd.data.torch_dataset import AGNOSTIC_NAME, LabelMap, compose_input
 from roigd.errors import DataError, UsageError
-from roigd.evaluation.predictions import Detection, ImagePredictions
+from roigd.evaluation.predictions import Detection, ImagePredictions, joint_pick
 from roigd.train.checkpoint import LoadedModel, load_model
 from roigd.train.evaluate import resolve_checkpoint, to_image_predictions
 
 GRASP_SCORE_THRESHOLD = 0.5
 """The paper's grasp-score threshold for choosing a grasp (Zhang et al. 2019, Sec. IV)."""
+
+ANY_TARGET = "any"
+"""``roigd predict --target any``: any object will do (:meth:`DetectionResult.best_grasp`)."""
 
 GRASP_RULES = ("centre", "score")
 """How :meth:`DetectionResult.grasp_for` picks among the grasps above the threshold:
@@ -81,11 +85,12 @@ class DetectedObject:
 
 @dataclass(frozen=True, eq=False)
 class GraspChoice:
-    """The grasp :meth:`DetectionResult.grasp_for` chose.
+    """The grasp :meth:`DetectionResult.grasp_for` (or :meth:`~DetectionResult.best_grasp`) chose.
 
     obj: the object it belongs to. grasp: (5,) pixels and degrees. score: its confidence.
     above_threshold: False when no grasp of the object passed ``min_score``
-        and the best-scored one was taken instead (``fallback=True``).
+        and the best-scored one was taken instead (``fallback=True``; for
+        ``best_grasp``: the grasp's score is not above 0.5).
     """
 
     obj: DetectedObject
@@ -154,6 +159,27 @@ class DetectionResult:
         else:
             k = int(np.argmin(np.hypot(grasps[:, 0] - obj.centre[0], grasps[:, 1] - obj.centre[1])))
         return GraspChoice(obj=obj, grasp=grasps[k].copy(), score=float(scores[k]))
+
+    def best_grasp(self, min_object_score: float = 0.0) -> GraspChoice | None:
+        """The grasp to execute when any object will do: the highest object score x grasp score.
+
+        Of the objects scoring ``min_object_score`` or more, the one whose score
+        times its best grasp's score is highest, and that grasp (with ROI-GD's
+        calibrated scores: the chance that the object is there times the chance
+        that the grasp is right by the rectangle metric). ``above_threshold``
+        says whether that grasp scores above the paper's 0.5. None when no such
+        object has a grasp. On 300 held-out high-overlap scenes the grasp so
+        chosen lifted its object in simulation far more often than the
+        best-scored object's best grasp (README, "Picking any object").
+        """
+        candidates = [o for o in self.objects if o.score >= min_object_score]
+        k = joint_pick([o.score for o in candidates], [o.grasp_scores for o in candidates])
+        if k is None:
+            return None
+        obj = candidates[k]
+        score = float(obj.grasp_scores[0])
+        return GraspChoice(obj=obj, grasp=obj.grasps[0].copy(), score=score,
+                           above_threshold=score > GRASP_SCORE_THRESHOLD)
 
     def draw(self, grasps_per_object: int = 1, min_score: float = 0.0) -> Image.Image:
         """The image with each object's box, ``name score`` label and its best grasps drawn.

@@ -99,6 +99,23 @@ def test_target_grasp_and_its_pose(files, capsys):
     assert json.loads(capsys.readouterr().out)["targets"] == {"a": None}
 
 
+def test_target_any_takes_the_highest_object_score_times_grasp_score(files, capsys):
+    root, ckpt = files
+    assert main(["predict", str(root / "a.png"), "--checkpoint", str(ckpt), "--target", "any", "--min-score", "0",
+                 "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    detections = out["images"][0]["detections"]
+    record = out["targets"]["a"]
+    joint = [d["score"] * d["grasps"][0]["score"] if d["grasps"] else -1.0 for d in detections]
+    assert record["detection"] == int(np.argmax(joint))
+    chosen = detections[record["detection"]]
+    assert record["class"] == chosen["label"] and record["object_score"] == pytest.approx(chosen["score"])
+    assert record["grasp"] == pytest.approx([chosen["grasps"][0][k] for k in ("x", "y", "w", "h", "theta")],
+                                            abs=1e-3)
+    assert main(["predict", str(root / "a.png"), "--checkpoint", str(ckpt), "--target", "any", "--min-score", "0"]) == 0
+    assert f"target any: detection {record['detection']} ({record['class']})" in capsys.readouterr().out
+
+
 def test_target_not_found_and_unknown(files, capsys):
     from roigd.api import DetectionResult
     from roigd.cli.predict import target_line, target_record

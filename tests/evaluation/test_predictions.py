@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 
 from roigd.errors import DataError
-from roigd.evaluation.predictions import Detection, ImagePredictions, read_predictions, to_json_dict, write_predictions
+from roigd.evaluation.predictions import (
+    Detection,
+    ImagePredictions,
+    joint_pick,
+    read_predictions,
+    to_json_dict,
+    write_predictions,
+)
 
 
 def example() -> list[ImagePredictions]:
@@ -191,3 +198,22 @@ def test_detections_are_read_only(tmp_path: Path) -> None:
     for det in [*read_predictions(path)["a"].detections, *example()[0].detections]:
         with pytest.raises(ValueError):
             det.grasps[0, 0] = 5.0
+
+
+def test_pick_rules_choose_the_detection_a_robot_executes() -> None:
+    def det(score, grasp_scores):
+        n = len(grasp_scores)
+        return Detection(label="mug", score=score, box=[0, 0, 10, 10], grasps=np.full((n, 5), 5.0),
+                         grasp_scores=grasp_scores)
+
+    sure_object_bad_grasp, good_both, no_grasp = det(0.9, [0.2]), det(0.7, [0.8, 0.1]), det(0.95, [])
+    image = ImagePredictions("a", [sure_object_bad_grasp, good_both, no_grasp])
+    assert image.pick() is no_grasp and image.pick("object") is image.best()
+    assert image.pick("joint") is good_both  # 0.7 * 0.8 > 0.9 * 0.2; no grasp, no part
+    tie = ImagePredictions("t", [det(0.5, [0.4]), det(0.4, [0.5])])
+    assert tie.pick("joint") is tie.detections[0]  # the first of equals
+    assert ImagePredictions("e", [no_grasp]).pick("joint") is None
+    assert ImagePredictions("f", []).pick("joint") is None and ImagePredictions("f", []).pick() is None
+    with pytest.raises(ValueError, match="unknown pick rule 'grasp'"):
+        image.pick("grasp")
+    assert joint_pick([], []) is None and joint_pick([0.5, 0.6], [np.array([0.2]), np.array([0.1])]) == 0

@@ -9,6 +9,7 @@ import pytest
 
 from roigd.cli.main import main
 from roigd.data.vmrd import VMRDDataset
+from roigd.errors import UsageError
 from roigd.evaluation.predictions import Detection, ImagePredictions, ground_truth_predictions, write_predictions
 from roigd.synth.verify import NO_GRASP, NO_MATCH, OFF_OBJECTS, verify, verify_predictions
 
@@ -74,6 +75,31 @@ def test_a_detection_s_grasp_is_executed_on_the_object_its_box_found(small_set):
                      grasp_scores=np.ones(own.shape[0]))
     result = verify_predictions(small_set, {first.image_id: ImagePredictions(first.image_id, [lost])}).to_dict()
     assert result["outcomes"][NO_MATCH] == 1 and result["by_category"]["(none)"]["rectangle_right"] == 1
+
+
+def test_the_joint_pick_executes_the_detection_with_the_best_object_times_grasp_score(small_set, tmp_path, capsys):
+    dataset = VMRDDataset(small_set)
+    first = next(dataset.annotation(i) for i in range(len(dataset)) if dataset.annotation(i).grasps.shape[0])
+    own = first.grasps_of(int(first.grasp_owner[0]))
+    obj = first.objects[int(first.grasp_owner[0])]
+    right = Detection(label=obj.name, score=0.6, box=obj.box, grasps=own[:1], grasp_scores=np.full(1, 0.9))
+    lost = Detection(label=obj.name, score=0.9, box=np.array([0.0, 0.0, 5.0, 5.0]), grasps=own[:1],
+                     grasp_scores=np.full(1, 0.1))
+    predictions = {first.image_id: ImagePredictions(first.image_id, [lost, right])}
+    # (the other labelled images have no prediction: no grasp, a failure, nothing executed)
+    by_object = verify_predictions(small_set, predictions).to_dict()
+    assert by_object["pick"] == "object" and by_object["outcomes"][NO_MATCH] == 1  # the best-scored box found none
+    joint = verify_predictions(small_set, predictions, pick="joint").to_dict()
+    assert joint["pick"] == "joint" and NO_MATCH not in joint["outcomes"]  # 0.6 x 0.9 > 0.9 x 0.1: the real one
+    assert joint["by_category"][obj.name] == {"images": 1, "lifted": int(joint["lift_success"] > 0),
+                                               "rectangle_right": 1}
+    path = _write(tmp_path / "two.json", predictions)
+    assert main(["synth-verify", str(small_set), "--predictions", str(path), "--pick", "joint", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["outcomes"] == joint["outcomes"]
+    assert main(["synth-verify", str(small_set), "--sample", "2", "--pick", "joint"]) == 2
+    assert "--pick goes with --predictions" in capsys.readouterr().err
+    with pytest.raises(UsageError, match="unknown pick rule 'box'"):
+        verify_predictions(small_set, predictions, pick="box")
 
 
 def test_bad_prediction_runs(small_set, tmp_path, capsys):

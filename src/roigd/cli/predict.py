@@ -17,7 +17,9 @@ class would execute (:meth:`roigd.api.DetectionResult.grasp_for`, the paper's
 rule with ``fallback=True``): ``{"class", "detection" (index into the image's
 detections), "object_score", "grasp": [x, y, w, h, theta], "score",
 "above_threshold"}``, with depth and intrinsics also ``"pose"`` (as above, or
-null).
+null). ``--target any`` asks for any object: the grasp of the highest object
+score x grasp score (:meth:`roigd.api.DetectionResult.best_grasp`), ``"class"``
+then naming the object chosen.
 """
 
 from __future__ import annotations
@@ -54,7 +56,8 @@ def register(subparsers) -> None:
     parser.add_argument("--target", metavar="CLASS",
                         help="also report the grasp to execute on the best-scored object of this class "
                              "scoring at least --min-score (the paper's choice: of its grasps scoring > 0.5, "
-                             "the one closest to its box centre)")
+                             "the one closest to its box centre); 'any': on whichever object scoring at least "
+                             "--min-score has the highest object score x grasp score")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device (default: cpu)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     parser.set_defaults(func=run)
@@ -71,7 +74,7 @@ def _check_args(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from roigd.api import Detector, as_depth, as_rgb, check_class_name
+    from roigd.api import ANY_TARGET, Detector, as_depth, as_rgb, check_class_name
     from roigd.evaluation.predictions import to_json_dict, write_predictions
     from roigd.robot.pose import load_intrinsics, result_poses
     from roigd.viz import save_png
@@ -79,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     _check_args(args)
     intrinsics = load_intrinsics(args.intrinsics) if args.intrinsics is not None else None
     detector = Detector.load(args.checkpoint, device=args.device)
-    if args.target is not None:  # before any image is read: grasp_for would say so on the first
+    if args.target not in (None, ANY_TARGET):  # before any image is read: grasp_for would say so on the first
         check_class_name(args.target, detector.class_names, "--target")
     predictions, poses, targets, tables = [], {}, {}, []
     for k, path in enumerate(args.images):
@@ -121,14 +124,21 @@ def target_record(result: DetectionResult, name: str, min_score: float, depth: n
                   intrinsics: Intrinsics | None, source: Path | None) -> dict | None:
     """The ``targets`` entry of one image (see the module docstring); None when no ``name`` scored ``min_score``.
 
+    name: a class, or ``"any"`` (:meth:`roigd.api.DetectionResult.best_grasp`).
     depth, intrinsics: both or neither; with them the chosen grasp's pose is added.
     """
+    from roigd.api import ANY_TARGET
+    from roigd.data.torch_dataset import AGNOSTIC_NAME
     from roigd.robot.pose import grasp_pose_dict
 
-    choice = result.grasp_for(name, fallback=True, min_object_score=min_score)
+    if name == ANY_TARGET:
+        choice = result.best_grasp(min_object_score=min_score)
+    else:
+        choice = result.grasp_for(name, fallback=True, min_object_score=min_score)
     if choice is None:
         return None
-    record = {"class": name, "detection": next(i for i, o in enumerate(result.objects) if o is choice.obj),
+    record = {"class": choice.obj.name or AGNOSTIC_NAME,
+              "detection": next(i for i, o in enumerate(result.objects) if o is choice.obj),
               "object_score": float(choice.obj.score), "grasp": [float(v) for v in choice.grasp],
               "score": choice.score, "above_threshold": choice.above_threshold}
     if intrinsics is not None:
@@ -140,7 +150,8 @@ def target_line(name: str, record: dict | None) -> str:
     """One line for people: the grasp chosen for class ``name`` (pixels, degrees; metres with a pose)."""
     if record is None:
         return f"target {name}: not found"
-    line = (f"target {name}: detection {record['detection']} (score {record['object_score']:.2f}), "
+    chosen = f" ({record['class']})" if record["class"] != name else ""
+    line = (f"target {name}: detection {record['detection']}{chosen} (score {record['object_score']:.2f}), "
             f"grasp x y w h theta {_spaced(record['grasp'], 1)} (score {record['score']:.2f}"
             f"{'' if record['above_threshold'] else ', none above 0.5: best-scored taken'})")
     pose = record.get("pose")

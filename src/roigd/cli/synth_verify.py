@@ -7,6 +7,7 @@ from pathlib import Path
 
 from roigd.cli.output import emit_json, format_table, percent
 from roigd.errors import UsageError
+from roigd.evaluation.predictions import PICK_RULES
 
 
 def register(subparsers) -> None:
@@ -25,6 +26,10 @@ def register(subparsers) -> None:
     what.add_argument("--predictions", type=Path, metavar="PRED.json",
                       help="a predictions file of the data set (`roigd eval --predictions`)")
     parser.add_argument("--split", metavar="S", help="with --predictions: the images judged (default: all)")
+    parser.add_argument("--pick", choices=PICK_RULES,
+                        help="with --predictions: whose grasp is executed: the best-scored detection's (object, "
+                             "the default: the grasp the rectangle metric judges) or the detection with the "
+                             "highest detection score x grasp score (joint: a robot that may take any object)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the sampling of --sample (default 0)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(func=run)
@@ -37,8 +42,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.out} is not a folder")
     if args.predictions is not None:
         return _run_predictions(args)
-    if args.split is not None:
-        raise UsageError("--split goes with --predictions")
+    if args.split is not None or args.pick is not None:
+        raise UsageError(f"{'--split' if args.split is not None else '--pick'} goes with --predictions")
     result = verify(args.out, args.sample, seed=args.seed).to_dict()
     if args.json:
         emit_json(result)
@@ -60,12 +65,15 @@ def _run_predictions(args: argparse.Namespace) -> int:
     from roigd.synth.verify import verify_predictions
 
     predictions = read_predictions(args.predictions)
-    result = verify_predictions(args.out, predictions, split=args.split, source=args.predictions).to_dict()
+    result = verify_predictions(args.out, predictions, split=args.split, source=args.predictions,
+                                pick=args.pick or "object").to_dict()
     if args.json:
         emit_json(result)
         return 0
 
-    print(f"top-1 predicted grasps of {args.predictions} on {result['images']} images of {args.out}")
+    chosen = ("top-1 predicted grasps" if result["pick"] == "object"
+              else "grasps of the highest detection x grasp score")
+    print(f"{chosen} of {args.predictions} on {result['images']} images of {args.out}")
     print(format_table(["top-1 grasps", "lift their object"], [
         ("all", percent(result["lift_success"])),
         ("right by the rectangle metric", percent(result["lifted_when_rectangle_right"])),

@@ -41,6 +41,13 @@ from roigd.fileio import atomic_write_text
 from roigd.geometry import GRASP_FIELDS, as_grasps, normalize_angle
 from roigd.records import Annotation
 
+PICK_RULES = ("object", "joint")
+"""Which one detection's first grasp a robot executes when any object will do
+(:meth:`ImagePredictions.pick`): ``object``, the highest-scoring detection
+(the image's top-1 grasp, which ``grasp_accuracy`` judges); ``joint``, the
+highest product of detection score and first-grasp score (with calibrated
+scores, the chance that the object is real times the chance its grasp is right)."""
+
 _GRASP_KEYS = (*GRASP_FIELDS, "score")
 _DETECTION_REQUIRED = ("score", "grasps")
 _DETECTION_OPTIONAL = ("label", "box")
@@ -153,6 +160,20 @@ class ImagePredictions:
             return None
         return max(self.detections, key=lambda d: d.score)
 
+    def pick(self, rule: str = "object") -> Detection | None:
+        """The detection whose first grasp is executed when any object will do (:data:`PICK_RULES`).
+
+        ``object``: :meth:`best`. ``joint``: of the detections with a grasp, the
+        one with the highest ``score * grasp_scores[0]`` (the first of equals);
+        None when no detection has a grasp. ValueError for an unknown rule.
+        """
+        if rule == "object":
+            return self.best()
+        if rule != "joint":
+            raise ValueError(f"unknown pick rule {rule!r}; choose one of {', '.join(PICK_RULES)}")
+        k = joint_pick([d.score for d in self.detections], [d.grasp_scores for d in self.detections])
+        return None if k is None else self.detections[k]
+
     @property
     def top_grasp(self) -> np.ndarray | None:
         """(5,) the image's top-1 grasp (the first grasp of its best detection), or None."""
@@ -162,6 +183,18 @@ class ImagePredictions:
     def to_json_dict(self) -> dict[str, Any]:
         """The image's entry in a predictions file."""
         return {"image": self.image_id, "detections": [d.to_json_dict() for d in self.detections]}
+
+
+def joint_pick(scores: Sequence[float], grasp_scores: Sequence[np.ndarray]) -> int | None:
+    """Index of the object with the highest ``scores[i] * grasp_scores[i][0]`` (the first of equals).
+
+    scores: N detection scores; grasp_scores: N arrays (K_i,), best first.
+    Objects without a grasp (K_i = 0) take no part; None when none has one.
+    """
+    joint = [float(s) * float(g[0]) if len(g) else -math.inf for s, g in zip(scores, grasp_scores)]
+    if not joint or max(joint) == -math.inf:
+        return None
+    return int(np.argmax(joint))
 
 
 def ground_truth_predictions(annotation: Annotation, with_objects: bool = True) -> ImagePredictions:

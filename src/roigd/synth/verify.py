@@ -11,7 +11,10 @@ object (centre uniform on its visible mask, random angle, random opening).
 for predictions without boxes, the object under the grasp's centre): a
 physical check beside the rectangle metric, which calls a grasp wrong when the
 labeller simply did not list it (a tape roll's wall holds many grasps, its
-labels a few).
+labels a few). With ``pick="joint"`` the executed grasp is instead the one a
+robot that may take any object would choose: the first grasp of the detection
+with the highest detection score times grasp score
+(:meth:`roigd.evaluation.predictions.ImagePredictions.pick`).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import numpy as np
 from roigd.data.vmrd import VMRDDataset
 from roigd.errors import DataError, UsageError
 from roigd.evaluation.metrics import top1_correct
-from roigd.evaluation.predictions import ImagePredictions
+from roigd.evaluation.predictions import PICK_RULES, ImagePredictions
 from roigd.evaluation.scoring import check_prediction_ids
 from roigd.geometry import box_iou
 from roigd.records import Annotation
@@ -203,15 +206,16 @@ class PredictionTrial:
 
 @dataclass
 class PredictionReport:
-    """Results of :func:`verify_predictions`."""
+    """Results of :func:`verify_predictions`; pick: the rule that chose each image's grasp."""
 
     trials: list[PredictionTrial] = field(default_factory=list)
+    pick: str = "object"
 
     def to_dict(self) -> dict:
         """``images``, ``lift_success`` (share of top-1 grasps that lift their object and nothing
         else), ``rectangle_accuracy`` (the rectangle metric's share on the same images),
         ``lifted_when_rectangle_wrong`` / ``_right`` (lift share among the grasps the metric calls
-        wrong / right; NaN when there are none), ``outcomes`` and ``by_category``."""
+        wrong / right; NaN when there are none), ``outcomes``, ``by_category`` and ``pick``."""
         def share(rows: list[bool]) -> float:
             return float(np.mean(rows)) if rows else float("nan")
 
@@ -231,6 +235,7 @@ class PredictionReport:
             "lifted_when_rectangle_right": share([t.success for t in self.trials if t.rectangle_right]),
             "outcomes": dict(reasons),
             "by_category": {k: dict(v) for k, v in sorted(by_category.items())},
+            "pick": self.pick,
         }
 
 
@@ -251,13 +256,17 @@ def _detected_object(box: np.ndarray, annotation: Annotation) -> int:
 
 
 def verify_predictions(root: str | Path, predictions: dict[str, ImagePredictions], split: str | None = None,
-                       settle_steps: int = 60, source: str | Path | None = None) -> PredictionReport:
+                       settle_steps: int = 60, source: str | Path | None = None,
+                       pick: str = "object") -> PredictionReport:
     """Execute each image's top-1 predicted grasp on its object.
 
     The top-1 grasp is the first grasp of the image's highest-scoring
-    detection. Its object is the labelled object that detection's box found
-    (IoU >= :data:`MATCH_IOU`), so a grasp on a neighbour fails, as a robot
-    asked for that object would; for detections without a box (single-object
+    detection (``pick="object"``), or of the detection with the highest
+    detection score times first-grasp score (``pick="joint"``; see
+    :data:`roigd.evaluation.predictions.PICK_RULES`). Its object is the
+    labelled object that detection's box found (IoU >= :data:`MATCH_IOU`), so
+    a grasp on a neighbour fails, as a robot asked for that object would; for
+    detections without a box (single-object
     or class-agnostic predictions) it is the object under the grasp's centre.
     Success: that object lifted 10 cm and held, nothing else lifted.
 
@@ -273,6 +282,8 @@ def verify_predictions(root: str | Path, predictions: dict[str, ImagePredictions
     import pybullet as p
     from tqdm import tqdm
 
+    if pick not in PICK_RULES:
+        raise UsageError(f"unknown pick rule {pick!r}; choose one of {', '.join(PICK_RULES)}")
     root = Path(root)
     gripper_config = _gripper_config(root)
     dataset = VMRDDataset(root)
@@ -283,14 +294,14 @@ def verify_predictions(root: str | Path, predictions: dict[str, ImagePredictions
         annotation = dataset.annotation(i)
         if annotation.grasps.shape[0]:
             judged.append((i, annotation))
-    report = PredictionReport()
+    report = PredictionReport(pick=pick)
     client = connect()
     texture_dir = Path(tempfile.mkdtemp(prefix="roigd-verify-"))
     try:
         for i, annotation in tqdm(judged, unit="img", desc="synth-verify", file=sys.stderr):
             report.trials.append(_prediction_trial(client, root, dataset, i, annotation,
                                                    predictions.get(annotation.image_id), gripper_config,
-                                                   texture_dir, settle_steps))
+                                                   texture_dir, settle_steps, pick))
     finally:
         p.disconnect(client)
         shutil.rmtree(texture_dir, ignore_errors=True)
@@ -299,15 +310,16 @@ def verify_predictions(root: str | Path, predictions: dict[str, ImagePredictions
 
 def _prediction_trial(client: int, root: Path, dataset: VMRDDataset, i: int, annotation: Annotation,
                       pred: ImagePredictions | None, gripper_config: GripperConfig,
-                      texture_dir: Path, settle_steps: int) -> PredictionTrial:
-    grasp = pred.top_grasp if pred is not None else None
+                      texture_dir: Path, settle_steps: int, pick: str) -> PredictionTrial:
+    chosen = pred.pick(pick) if pred is not None else None
+    grasp = chosen.top_grasp if chosen is not None else None
     if grasp is None:
         return PredictionTrial(annotation.image_id, None, None, False, False, NO_GRASP)
     right = top1_correct(grasp, annotation.grasps)
     data = dataset[i]
     if data.mask is None:
         raise DataError(root / "Masks", f"image {data.image_id!r} has no instance mask")
-    box = pred.best().box
+    box = chosen.box
     if box is not None:
         index, missing = _detected_object(box, annotation), NO_MATCH
     else:
