@@ -207,8 +207,10 @@ def test_fcgn_all_grasps_threshold_and_order(make_config, scenes) -> None:
         assert found.grasps.shape[0] == (h // 16) * (w // 16) * 4  # every anchor of the 8 x 8 C4 grid
         assert torch.all(found.scores[:-1] >= found.scores[1:])
         torch.testing.assert_close(best.grasps, found.grasps[:4])
-        cut = float(found.scores[10])
-        above = model.all_grasps([img], score_thresh=cut)[0]
+        # the cut from this image alone: a batch of two need not give bit-equal scores (threads, padding)
+        with torch.no_grad():
+            cut = float(model.all_grasps([img], score_thresh=0.0)[0].scores[10])
+            above = model.all_grasps([img], score_thresh=cut)[0]
         assert torch.all(above.scores > cut) and above.scores.shape[0] <= 10
 
 
