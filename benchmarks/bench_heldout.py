@@ -1,11 +1,12 @@
 """The shipped ROI-GD against the shipped cascade on held-out synthetic sets, in one command.
 
 Usage: python benchmarks/bench_heldout.py [--data-dir data] [--sets test,test-v2,seed21,single,single-v2]
-                                           [--resamples 1000] [--json]
+                                           [--cascade models/cascade-synth.pt] [--resamples 1000] [--json]
 
 Makes each set that is not in ``--data-dir`` yet (``roigd synth``, the README's seeds: never used
-in training), runs ``roigd eval`` with the default model and with ``models/cascade-synth.pt``
-(predictions files beside the sets, in ``DATA_DIR/heldout-predictions/``), and ``roigd compare``
+in training), runs ``roigd eval`` with the default model and with the cascade (``--cascade``; the
+shipped ``models/cascade-synth.pt`` follows the paper's closest-grasp rule; predictions files beside
+the sets, in ``DATA_DIR/heldout-predictions/``, named by the checkpoint), and ``roigd compare``
 on each pair. Prints one table (mAP with grasp and the lead with its 95% bootstrap interval,
 found-object and top-1 grasp accuracy, and on masked sets the accuracy on objects whose box
 centre another object covers), or with ``--json`` one JSON object. About 15 minutes for the
@@ -31,6 +32,7 @@ SETS: dict[str, tuple[str, list[str]]] = {
     "test-v2": ("synth-test-v2", ["--scenes", "300", "--seed", "12", "--overlap", "high"]),
     "seed21": ("synth-aff21", ["--scenes", "600", "--seed", "21", "--overlap", "high"]),
     "val-multi": ("synth-val-multi", ["--scenes", "300", "--seed", "8", "--overlap", "high"]),
+    "val41": ("synth-val41", ["--scenes", "300", "--seed", "41", "--overlap", "high"]),
     "single": ("synth-single", ["--scenes", "200", "--seed", "4", "--objects", "1-1", "--overlap", "none"]),
     "single-v2": ("synth-single-v2", ["--scenes", "200", "--seed", "11", "--objects", "1-1", "--overlap", "none"]),
     "val-single": ("synth-val-single", ["--scenes", "500", "--seed", "7", "--objects", "1-1", "--overlap", "none"]),
@@ -47,8 +49,8 @@ def roigd(*args: str) -> str:
     return done.stdout
 
 
-def heldout(name: str, data_dir: Path, resamples: int) -> dict:
-    """Make set ``name`` if needed, evaluate both shipped models on it and compare them."""
+def heldout(name: str, data_dir: Path, resamples: int, cascade: Path = CASCADE) -> dict:
+    """Make set ``name`` if needed, evaluate the default model and ``cascade`` on it and compare them."""
     folder, synth_args = SETS[name]
     root = data_dir / folder
     if not (root / "meta.json").is_file():
@@ -57,9 +59,9 @@ def heldout(name: str, data_dir: Path, resamples: int) -> dict:
     out = data_dir / "heldout-predictions"
     out.mkdir(parents=True, exist_ok=True)
     data = ["--data", str(root), "--format", "vmrd", "--split", "test"]
-    roigd_preds, cascade_preds = out / f"roigd-{name}.json", out / f"cascade-{name}.json"
+    roigd_preds, cascade_preds = out / f"roigd-{name}.json", out / f"{cascade.stem}-{name}.json"
     roigd("eval", *data, "--predictions", str(roigd_preds), "--json")
-    roigd("eval", "--checkpoint", str(CASCADE), *data, "--predictions", str(cascade_preds), "--json")
+    roigd("eval", "--checkpoint", str(cascade), *data, "--predictions", str(cascade_preds), "--json")
     compared = json.loads(roigd("compare", str(cascade_preds), str(roigd_preds), *data,
                                 "--resamples", str(resamples), "--json"))
     return {"set": name, "folder": str(root), "images": compared["images"], "metrics": compared["metrics"]}
@@ -76,6 +78,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data-dir", type=Path, default=REPO / "data", help="where the sets are (made if missing)")
     parser.add_argument("--sets", default=DEFAULT_SETS, help=f"comma-separated, of {', '.join(SETS)}")
+    parser.add_argument("--cascade", type=Path, default=CASCADE, help="the cascade checkpoint to compare with")
     parser.add_argument("--resamples", type=int, default=1000, help="bootstrap draws of `roigd compare`")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
@@ -83,9 +86,11 @@ def main() -> int:
     unknown = [n for n in names if n not in SETS]
     if unknown or not names:
         parser.error(f"--sets: unknown {', '.join(unknown) or '(none given)'}; known: {', '.join(SETS)}")
-    results = [heldout(name, args.data_dir, args.resamples) for name in names]
+    if not args.cascade.is_file():
+        parser.error(f"--cascade: {args.cascade} is not a file")
+    results = [heldout(name, args.data_dir, args.resamples, args.cascade) for name in names]
     if args.json:
-        print(json.dumps({"roigd": "default model", "cascade": str(CASCADE), "sets": results}))
+        print(json.dumps({"roigd": "default model", "cascade": str(args.cascade), "sets": results}))
         return 0
     rows = [[r["set"], r["images"], *(_cell(r["metrics"].get(m)) for m in ROWS)] for r in results]
     print("ROI-GD / cascade (ROI-GD - cascade, 95% of bootstrap draws), in %")
