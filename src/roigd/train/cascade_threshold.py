@@ -54,7 +54,7 @@ class ThresholdChoice:
     threshold: float
     before: float
     rows: list[ThresholdRow]
-    rule: str = "closest"
+    rule: str
 
 
 @dataclass
@@ -107,10 +107,8 @@ def choose_cascade_threshold(source: str | Path, dataset: GraspDataset, split_id
     grid = sorted({float(t) for t in grid})
     if not grid or grid[0] < 0.0 or grid[-1] >= 1.0:
         raise UsageError(f"thresholds must lie in [0, 1), got {grid}")
-    config = ModelConfig.from_dict(checkpoint.model_config)
-    if rule is not None:
-        config = config.replace(cascade_grasp_rule=rule)
     loaded = model_from_checkpoint(checkpoint, source=source)
+    config = loaded.config if rule is None else loaded.config.replace(cascade_grasp_rule=rule)
     part = dataset if split_ids is None else dataset.subset(split_ids)
     torch_set = GraspTorchDataset(part, loaded.label_map, loaded.config.input_mode, with_targets=False)
     outputs = _run_once(loaded, torch_set, grid[0], progress)
