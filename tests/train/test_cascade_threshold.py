@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import json
 
 import pytest
@@ -28,18 +27,18 @@ def test_replay_is_the_cascade_at_that_threshold(tmp_path, tiny_vmrd) -> None:
     outputs = _run_once(loaded, torch_set, 0.0, progress=False)
     scores = torch.cat([o.scores for o in outputs])
     assert scores.numel() > 0
-    for threshold, rule in itertools.product((0.0, float(scores.median()), float(scores.max())),
-                                             ("closest", "best-of-closest")):
+    for threshold in (0.0, float(scores.median()), float(scores.max())):
         combine_cascade(source, source, tmp_path / "t.pt", grasp_thresh=threshold)
         model = load_model(tmp_path / "t.pt").model
-        model.config = model.config.replace(cascade_grasp_rule=rule)
-        for i, out in enumerate(outputs):
-            with torch.no_grad():
-                direct = model([torch_set[i][0]])[0]
-            replayed = replay_cascade(out, threshold, model.config)
-            assert direct.keys() == replayed.keys()
-            for key in direct:
-                torch.testing.assert_close(direct[key], replayed[key])
+        for rule in ("closest", "best-of-closest"):
+            model.config = model.config.replace(cascade_grasp_rule=rule)
+            for i, out in enumerate(outputs):
+                with torch.no_grad():
+                    direct = model([torch_set[i][0]])[0]
+                replayed = replay_cascade(out, threshold, model.config)
+                assert direct.keys() == replayed.keys()
+                for key in direct:
+                    torch.testing.assert_close(direct[key], replayed[key])
 
 
 def test_the_best_threshold_is_written(tmp_path, tiny_vmrd, monkeypatch) -> None:
