@@ -77,6 +77,25 @@ def test_depth_models_need_depth(tiny_checkpoint, tmp_path):
     _check(det(np.zeros((32, 32, 3), np.uint8), depth=depth), 32, 32)
 
 
+def test_the_reach_check_needs_depth_and_passes_low_grasps_over(tiny_checkpoint, tmp_path):
+    path = tiny_checkpoint(tmp_path / "rgb.pt")
+    plain, checked = Detector.load(path), Detector.load(path, min_grasp_height=0.006)
+    assert not plain.needs_depth and checked.needs_depth
+    rgb = np.random.default_rng(0).integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    with pytest.raises(UsageError, match="reach check"):
+        checked(rgb)
+    depth = np.full((48, 64), 0.7, np.float32)
+    depth[:, :20] -= 0.02  # a block 2 cm high over the left 20 columns; the rest is table
+    before, after = plain(rgb, depth=depth), checked(rgb, depth=depth)
+    _check(after, 48, 64)
+    assert [o.score for o in after.objects] == [o.score for o in before.objects]
+    for obj in after.objects:  # reachable grasps first: on the block, unless none of the candidates was
+        on_block = obj.grasps[:, 0] < 19.5
+        if not on_block[0]:
+            assert not on_block.any()
+    assert sum(o.grasps[0, 0] < 19.5 for o in after.objects) > sum(o.grasps[0, 0] < 19.5 for o in before.objects)
+
+
 def test_default_model_missing_is_a_usage_error(monkeypatch, tmp_path):
     import roigd.train.evaluate as evaluate
 

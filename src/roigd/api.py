@@ -277,9 +277,16 @@ class Detector:
         loaded.model.to(self.device).eval()
 
     @classmethod
-    def load(cls, path: str | Path | None = None, device: str | torch.device = "cpu") -> "Detector":
-        """Load a checkpoint (None: the shipped default model; UsageError if not installed)."""
-        return cls(load_model(resolve_checkpoint(path), device=device), device=device)
+    def load(cls, path: str | Path | None = None, device: str | torch.device = "cpu",
+             min_grasp_height: float | None = None) -> "Detector":
+        """Load a checkpoint (None: the shipped default model; UsageError if not installed).
+
+        min_grasp_height: metres; pass over grasps whose centre lies less than
+        this above the table (the reach check, :mod:`roigd.model.reach`; the
+        detector then needs a depth image). None: the checkpoint's setting.
+        """
+        changes = None if min_grasp_height is None else {"grasp_min_height": min_grasp_height}
+        return cls(load_model(resolve_checkpoint(path), device=device, changes=changes), device=device)
 
     @property
     def label_map(self) -> LabelMap:
@@ -291,8 +298,8 @@ class Detector:
 
     @property
     def needs_depth(self) -> bool:
-        """True when the model's input mode (``rgd``, ``rgbd``) uses depth."""
-        return self.loaded.config.input_mode != "rgb"
+        """True when the model's input mode (``rgd``, ``rgbd``) or its reach check uses depth."""
+        return self.loaded.config.needs_depth
 
     @torch.no_grad()
     def __call__(self, image: ImageInput, depth: np.ndarray | str | Path | None = None) -> DetectionResult:
@@ -301,9 +308,10 @@ class Detector:
         metres = None if depth is None else as_depth(depth, rgb)
         mode = self.loaded.config.input_mode
         if self.needs_depth and metres is None:
-            raise UsageError(f"this model's input mode is {mode!r}: it needs a depth image "
+            why = f"input mode is {mode!r}" if mode != "rgb" else "reach check (min_grasp_height) is on"
+            raise UsageError(f"this model's {why}: it needs a depth image "
                              "(depth=... in Python, --depth on the command line)")
-        tensor = compose_input(rgb, metres, mode).to(self.device)
+        tensor = compose_input(rgb, metres, mode, keep_depth=self.needs_depth).to(self.device)
         output = self.loaded.model([tensor])[0]
         predictions = to_image_predictions(output, "image", self.label_map)
         return DetectionResult(objects=_objects(predictions, rgb.shape[:2]), image=rgb, depth=metres,

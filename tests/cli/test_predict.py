@@ -61,6 +61,8 @@ def test_table_for_people(files, capsys):
     (["missing.png"], "no such file"),
     (["a.png", "--depth", "a.npy", "b.npy"], "one file per image"),
     (["a.png", "--intrinsics", "K.json"], "needs --depth"),
+    (["a.png", "--min-grasp-height", "0.006"], "--min-grasp-height needs --depth"),
+    (["a.png", "--depth", "a.npy", "--min-grasp-height", "0"], "grasp_min_height must be in (0, 0.1]"),
     (["a.png", "--depth", "small.npy"], "does not match"),
     (["a.png", "--depth", "a.npy", "--intrinsics", "badK.json"], "badK.json"),
     (["a.png", "--depth", "a.npy", "--intrinsics", "otherK.json"], "intrinsics are for 32x48"),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 import torch
@@ -14,7 +15,7 @@ from roigd.errors import UsageError
 from roigd.model.config import ModelConfig
 from roigd.model.factory import build_model
 from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_MIN_HEIGHT, DEFAULT_OPENING_MARGIN
-from roigd.robot.sim_grasp import SimGraspConfig, sim_grasp
+from roigd.robot.sim_grasp import NO_MATCH, SimGraspConfig, sim_grasp
 from roigd.synth.objects import CATEGORIES
 from roigd.train.checkpoint import Checkpoint, save_checkpoint
 
@@ -153,3 +154,34 @@ def test_the_blockage_check_can_be_turned_off(capsys):
     assert main(["sim-grasp", "--oracle", "--trials", "1", "--size", "160x120", "--json",
                  "--max-blockage", "0.01"]) == 0
     assert json.loads(capsys.readouterr().out)["max_blockage"] == 0.01
+
+
+def test_picking_any_object_with_the_oracle_and_a_network(tiny_checkpoint, tmp_path, capsys):
+    config = SimGraspConfig(scenes="multi", trials=4, width=160, height=120, oracle=True, pictures=0, pick="any")
+    report = sim_grasp(config, progress=False).report
+    summary = report.to_dict()
+    _check_schema(summary, 4)
+    assert summary["pick"] == "any"
+    # the oracle's objects all score 1 with their labels: it executes the first object's first label, which is
+    # on that object; the object may lie under another (then both rise: "lifted another object")
+    assert summary["prediction_success"] == 1.0 and summary["grasp_success"] > 0
+    assert set(summary["outcomes"]) <= {"lifted", "lifted another object", "not held", "lifted too little"}
+    target = sim_grasp(replace(config, pick="target", trials=2), progress=False).report
+    assert [t.objects for t in target.trials] == [t.objects for t in report.trials[:2]]  # the same scenes
+    torch.set_num_threads(1)
+    ckpt = tiny_checkpoint(tmp_path / "tiny.pt", CATEGORIES)
+    assert main(["sim-grasp", "--scenes", "multi", "--pick", "any", "--trials", "2", "--size", "160x120",
+                 "--checkpoint", str(ckpt), "--json"]) == 0
+    run = json.loads(capsys.readouterr().out)
+    _check_schema(run, 2)
+    for trial in run["trial_list"]:  # an untrained network: found nothing, or a named object's outcome
+        if trial["reason"] == NO_MATCH:
+            assert trial["target"] == "none" and not trial["success"] and not trial["predicted"]
+        else:
+            assert trial["target"] in CATEGORIES
+    assert main(["sim-grasp", "--scenes", "multi", "--pick", "any", "--trials", "1", "--size", "160x120",
+                 "--checkpoint", str(ckpt)]) == 0
+    assert "object picked" in capsys.readouterr().out
+    for extra in (["--rule", "score"], ["--min-score", "0.3"], ["--no-fallback"]):
+        assert main(["sim-grasp", "--oracle", "--pick", "any", *extra]) == 2
+        assert "--pick any takes the highest object score x grasp score" in capsys.readouterr().err

@@ -26,3 +26,11 @@ def add_checkpoint_arg(parser: argparse.ArgumentParser, help: str = DEFAULT_CHEC
                        required: bool = False) -> None:
     """``--checkpoint FILE`` (optional unless ``required``: the shipped default model otherwise)."""
     parser.add_argument("--checkpoint", required=required, type=Path, help=help)
+
+
+def add_reach_arg(parser: argparse.ArgumentParser) -> None:
+    """``--min-grasp-height M``: the reach check at inference (:mod:`roigd.model.reach`)."""
+    parser.add_argument("--min-grasp-height", type=float, metavar="M",
+                        help="pass over grasps whose centre lies less than M metres above the table, read from "
+                             "the depth image (then needed), e.g. 0.006 for the synthetic gripper; "
+                             "default: off, as in the paper")

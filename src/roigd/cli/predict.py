@@ -29,7 +29,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from roigd.cli.args import add_checkpoint_arg
+from roigd.cli.args import add_checkpoint_arg, add_reach_arg
 from roigd.cli.output import emit_json, format_table
 from roigd.errors import UsageError
 
@@ -59,6 +59,7 @@ def register(subparsers) -> None:
                              "the one closest to its box centre); 'any': on whichever object scoring at least "
                              "--min-score has the highest object score x grasp score")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device (default: cpu)")
+    add_reach_arg(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     parser.set_defaults(func=run)
 
@@ -71,6 +72,8 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError(f"--depth needs one file per image: {len(args.images)} images, {len(args.depth)} depth files")
     if args.intrinsics is not None and args.depth is None:
         raise UsageError("--intrinsics needs --depth (poses come from depth)")
+    if args.min_grasp_height is not None and args.depth is None:
+        raise UsageError("--min-grasp-height needs --depth (grasp heights come from depth)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -81,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
 
     _check_args(args)
     intrinsics = load_intrinsics(args.intrinsics) if args.intrinsics is not None else None
-    detector = Detector.load(args.checkpoint, device=args.device)
+    detector = Detector.load(args.checkpoint, device=args.device, min_grasp_height=args.min_grasp_height)
     if args.target not in (None, ANY_TARGET):  # before any image is read: grasp_for would say so on the first
         check_class_name(args.target, detector.class_names, "--target")
     predictions, poses, targets, tables = [], {}, {}, []

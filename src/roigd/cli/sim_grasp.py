@@ -14,22 +14,27 @@ def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "sim-grasp", help="simulated robot grasping benchmark (pybullet)",
         description="Build scenes in pybullet (one object alone, or a target among objects that touch or lie on "
-                    "each other), render RGB-D, ask for the target's class, detect, choose the grasp as the paper "
-                    "does, compute its 3-D pose and execute it with a simulated gripper. Reports per class and in "
-                    "total the prediction success (the chosen grasp lies on the target) and the grasp success "
-                    "(the target lifted at least 10 cm and held, nothing else lifted).")
+                    "each other), render RGB-D, ask for the target's class (or, with --pick any, for any object), "
+                    "detect, choose the grasp as the paper does, compute its 3-D pose and execute it with a simulated "
+                    "gripper. Reports per class and in total the prediction success (the chosen grasp lies on the "
+                    "target) and the grasp success (the target lifted at least 10 cm and held, nothing else "
+                    "lifted).")
     parser.add_argument("--scenes", choices=("single", "multi"), default="single", help="scene kind (single)")
     parser.add_argument("--trials", type=int, default=80, help="number of trials (80)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the scenes (0)")
     add_checkpoint_arg(parser)
     parser.add_argument("--oracle", action="store_true",
                         help="use the labelled grasps instead of a network (validates the experiment itself)")
-    parser.add_argument("--min-score", type=float, default=0.5,
+    parser.add_argument("--pick", choices=("target", "any"), default="target",
+                        help="ask for the target's class (target, the paper's experiment) or take any object: "
+                             "the grasp of the highest object score x grasp score, success when the object its "
+                             "detection found is lifted alone (any)")
+    parser.add_argument("--min-score", type=float,
                         help="grasp-score threshold of the paper's choice rule (0.5)")
     parser.add_argument("--no-fallback", action="store_true",
                         help="when no grasp of the target passes --min-score, count 'no grasp chosen' instead of "
                              "executing its best-scored grasp")
-    parser.add_argument("--rule", choices=("centre", "score"), default="centre",
+    parser.add_argument("--rule", choices=("centre", "score"),
                         help="which grasp above --min-score: closest to the object's centre (the paper's) or "
                              "the best-scored (centre)")
     parser.add_argument("--opening-margin", type=float, metavar="M",
@@ -59,12 +64,15 @@ def run(args: argparse.Namespace) -> int:
     width, height = parse_size(args.size)
     if args.no_blockage_check and args.max_blockage is not None:
         raise UsageError("--max-blockage and --no-blockage-check exclude each other")
-    given = _given(args, "opening_margin", "min_height", "max_blockage")
+    if args.pick == "any" and (args.min_score is not None or args.rule is not None or args.no_fallback):
+        raise UsageError("--min-score, --rule and --no-fallback choose among the target's grasps; "
+                         "--pick any takes the highest object score x grasp score")
+    given = _given(args, "opening_margin", "min_height", "max_blockage", "min_score", "rule")
     if args.no_blockage_check:
         given["max_blockage"] = None
     config = SimGraspConfig(scenes=args.scenes, trials=args.trials, seed=args.seed, width=width, height=height,
-                            oracle=args.oracle, pictures=6 if args.picture else 0, min_score=args.min_score,
-                            fallback=not args.no_fallback, rule=args.rule, **given)
+                            oracle=args.oracle, pictures=6 if args.picture else 0,
+                            fallback=not args.no_fallback, pick=args.pick, **given)
     config.validate()
     detector = None if args.oracle else Detector.load(args.checkpoint, device=args.device)
     result = sim_grasp(config, detector)
@@ -78,11 +86,16 @@ def run(args: argparse.Namespace) -> int:
             for name, row in summary["by_class"].items()]
     rows.append(("total", summary["trials"], percent(summary["prediction_success"]),
                  percent(summary["grasp_success"])))
-    print(f"sim-grasp: {summary['scenes']} scenes, {summary['mode']}, seed {summary['seed']}")
-    print(format_table(["target", "trials", "prediction success", "grasp success"], rows))
+    picked = "any object" if summary["pick"] == "any" else "a target class"
+    print(f"sim-grasp: {summary['scenes']} scenes, {summary['mode']}, seed {summary['seed']}, asking for {picked}")
+    print(format_table(["target" if summary["pick"] == "target" else "object picked", "trials",
+                        "prediction success", "grasp success"], rows))
     print("outcomes: " + ", ".join(f"{k} {v}" for k, v in summary["outcomes"].items()))
-    print(f"grasps executed below the score threshold {summary['min_score']} (best-scored fallback): "
-          f"{summary['below_threshold']}")
+    if summary["pick"] == "target":
+        print(f"grasps executed below the score threshold {summary['min_score']} (best-scored fallback): "
+              f"{summary['below_threshold']}")
+    else:
+        print(f"grasps executed scoring 0.5 or less: {summary['below_threshold']}")
     return 0
 
 

@@ -108,16 +108,17 @@ class ItemKey:
     seed: tuple[int, ...] | None = None
 
 
-def compose_input(image: np.ndarray, depth: np.ndarray | None, mode: str) -> torch.Tensor:
+def compose_input(image: np.ndarray, depth: np.ndarray | None, mode: str, keep_depth: bool = False) -> torch.Tensor:
     """The model input from uint8 RGB (H, W, 3) and depth (H, W) metres.
 
-    ``rgb``: (3, H, W) in [0, 1]; ``rgd`` and ``rgbd``: (4, H, W), depth in
-    channel 3, NaN or negative depth as 0 (missing).
+    ``rgb``: (3, H, W) in [0, 1], or with ``keep_depth`` (the reach check of
+    an RGB network, :mod:`roigd.model.reach`) (4, H, W); ``rgd`` and ``rgbd``:
+    (4, H, W), depth in channel 3, NaN or negative depth as 0 (missing).
     """
     if mode not in INPUT_MODES:
         raise ValueError(f"unknown input mode {mode!r} (known: {', '.join(INPUT_MODES)})")
     rgb = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).to(torch.float32) / 255.0
-    if mode == "rgb":
+    if mode == "rgb" and not keep_depth:
         return rgb
     if depth is None:
         raise ValueError(f"input mode {mode!r} needs depth, and this image has none")
@@ -168,11 +169,13 @@ class GraspTorchDataset(Dataset):
     Index it with an int (no augmentation) or an :class:`ItemKey`.
     ``augment_config`` None turns augmentation off even for keys with a seed.
     ``with_targets`` False gives empty target dicts (prediction only: class
-    names outside the label map are then fine).
+    names outside the label map are then fine). ``keep_depth``: RGB input
+    with the depth channel kept (see :func:`compose_input`).
     """
 
     def __init__(self, dataset: GraspDataset, label_map: LabelMap, input_mode: str = "rgb",
-                 augment_config: AugmentConfig | None = None, with_targets: bool = True) -> None:
+                 augment_config: AugmentConfig | None = None, with_targets: bool = True,
+                 keep_depth: bool = False) -> None:
         if input_mode not in INPUT_MODES:
             raise ValueError(f"unknown input mode {input_mode!r} (known: {', '.join(INPUT_MODES)})")
         self.dataset = dataset
@@ -180,6 +183,7 @@ class GraspTorchDataset(Dataset):
         self.input_mode = input_mode
         self.augment_config = augment_config
         self.with_targets = with_targets
+        self.keep_depth = keep_depth
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -194,9 +198,10 @@ class GraspTorchDataset(Dataset):
                             boxes=sample.annotation.boxes, grasps=sample.grasps)
         if self.augment_config is not None and item.seed is not None:
             scene = augment(scene, np.random.default_rng(list(item.seed)), self.augment_config)
-        if self.input_mode != "rgb" and scene.depth is None:
-            raise DataError(sample.path or sample.image_id, f"input mode {self.input_mode!r} needs depth; none found")
-        image = compose_input(scene.image, scene.depth, self.input_mode)
+        if (self.input_mode != "rgb" or self.keep_depth) and scene.depth is None:
+            need = f"input mode {self.input_mode!r}" if self.input_mode != "rgb" else "the reach check"
+            raise DataError(sample.path or sample.image_id, f"{need} needs depth; none found")
+        image = compose_input(scene.image, scene.depth, self.input_mode, self.keep_depth)
         if not self.with_targets:
             return image, {}
         target = make_target(scene.boxes, _labels(sample, self.label_map), scene.grasps, sample.grasp_owner)

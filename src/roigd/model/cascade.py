@@ -7,7 +7,9 @@ centre is closest to the object's box centre (``docs/method.md``, Baseline;
 ``grasp_scores`` (N, 1) its FCGN score. With ``"best-of-closest"`` (not in
 the paper) ``grasps`` (N, K, 5) are the K = min(``grasp_top_k``, M) closest
 such grasps, best-scored first, so the top grasp is the best-scored of the
-nearby ones. With no grasp above the threshold K is 0.
+nearby ones. With no grasp above the threshold K is 0. With the reach check
+(``grasp_min_height``, :mod:`roigd.model.reach`) the candidates are FCGN's
+reachable grasps above the threshold.
 
 Shape shorthand: N objects, M candidate grasps of an image, K grasps kept.
 
@@ -23,6 +25,7 @@ from torch import Tensor, nn
 from roigd.model.config import ModelConfig
 from roigd.model.faster_rcnn import FasterRCNNDetector
 from roigd.model.fcgn import FCGN
+from roigd.model.reach import reachable_candidates
 
 
 class Cascade(nn.Module):
@@ -45,8 +48,11 @@ class Cascade(nn.Module):
             return {**{f"det_{k}": v for k, v in det.items()}, **{f"fcgn_{k}": v for k, v in fcgn.items()}}
         detections = self.detector(images)
         candidates = self.grasper.all_grasps(images, score_thresh=self.config.cascade_grasp_thresh)
-        return [attach_closest_grasps(det, found.grasps, found.scores, self.config)
-                for det, found in zip(detections, candidates)]
+        out = []
+        for det, found, image in zip(detections, candidates, images):
+            grasps, scores = reachable_candidates(found.grasps, found.scores, image, self.config)
+            out.append(attach_closest_grasps(det, grasps, scores, self.config))
+        return out
 
 
 def attach_closest_grasps(detections: dict[str, Tensor], grasps: Tensor, scores: Tensor,

@@ -123,6 +123,11 @@ class ModelConfig:
         grasp_head_channels: width of those blocks; ``None`` = the C4 width
             (256 for ResNet-18/34, 1024 for 50/101, as in the paper). A
             narrower head (e.g. 128) is a CPU option; it applies to FCGN too.
+        grasp_min_height: ``None`` (off, the paper) or metres in (0, 0.1]: at
+            inference, grasps whose centre lies less than this above the
+            table (from the input's depth channel, which it then needs in
+            any input mode) are passed over by ROI-GD, FCGN and the cascade
+            (:mod:`roigd.model.reach`). Not used in training.
 
     FCGN and the cascade
         fcgn_top_k: grasps FCGN returns per image, best first.
@@ -186,6 +191,7 @@ class ModelConfig:
     grasp_score_calibration: tuple[float, float] | None = None
     grasp_residual_blocks: int = 3
     grasp_head_channels: int | None = None
+    grasp_min_height: float | None = None
 
     fcgn_top_k: int = 100
     cascade_grasp_thresh: float = 0.25
@@ -217,8 +223,16 @@ class ModelConfig:
         calibration = self.grasp_score_calibration
         if calibration is not None and (len(calibration) != 2 or not float(calibration[0]) > 0):
             raise UsageError(f"model config: grasp_score_calibration must be (a, b) with a > 0, got {calibration}")
+        if self.grasp_min_height is not None and not 0.0 < float(self.grasp_min_height) <= 0.1:
+            raise UsageError(f"model config: grasp_min_height must be in (0, 0.1] metres or None, "
+                             f"got {self.grasp_min_height}")
         if any(v is not None and len(v) != 3 for v in (self.image_mean, self.image_std)):
             raise UsageError("model config: image_mean and image_std need 3 values (R, G, B)")
+
+    @property
+    def needs_depth(self) -> bool:
+        """Whether the input must carry depth (channel 3): ``rgd`` / ``rgbd``, or the reach check."""
+        return self.input_mode != "rgb" or self.grasp_min_height is not None
 
     @property
     def input_channels(self) -> int:

@@ -31,6 +31,7 @@ from roigd.model.config import ModelConfig
 from roigd.model.grasp_coder import GraspCoder, scale_grasps
 from roigd.model.grasp_head import GraspHead
 from roigd.model.grasp_targets import assign_grasp_targets, grasp_losses
+from roigd.model.reach import reach_checked
 from roigd.model.transform import GraspRCNNTransform
 
 
@@ -62,7 +63,8 @@ class FCGN(nn.Module):
     def forward(self, images: list[Tensor], targets: list[dict[str, Tensor]] | None = None):
         """Grasp losses (training) or one whole-image detection per image (eval)."""
         if not self.training:
-            return [self._whole_image_detection(img, found) for img, found in zip(images, self.all_grasps(images))]
+            return [reach_checked(self._whole_image_detection(img, found), img, self.config)
+                    for img, found in zip(images, self.all_grasps(images))]
         if targets is None or any("grasps" not in t for t in targets):
             raise UsageError("FCGN training needs targets with 'grasps' (G, 5)")
         image_list, targets = self.transform(images, [{"boxes": t.get("boxes", _no_boxes(t["grasps"])),

@@ -11,7 +11,8 @@ K = ``grasp_top_k`` grasps kept per object.
 Interface (torchvision's): ``model(images, targets)``.
 
 - images: list of B float tensors (C, H, W), RGB in [0, 1] (+ depth in
-  metres as channel 3 for ``rgd`` / ``rgbd``), any size.
+  metres as channel 3 for ``rgd`` / ``rgbd`` and for the reach check,
+  ``grasp_min_height``: :mod:`roigd.model.reach`), any size.
 - targets (training): per image ``boxes`` (N, 4) x1y1x2y2 px, ``labels`` (N,)
   int64 in 1..num_classes, ``grasps`` (G, 5) in :mod:`roigd.geometry`'s
   convention, ``grasp_owner`` (G,) int64 positions in ``boxes``.
@@ -44,6 +45,7 @@ from roigd.model.detector import FEATURE_NAME, Detections, build_detector_parts,
 from roigd.model.grasp_coder import GraspCoder
 from roigd.model.grasp_head import GraspHead, calibrate_scores, decode_top_grasps
 from roigd.model.grasp_targets import assign_grasp_targets, grasp_losses
+from roigd.model.reach import candidates_per_object, reach_checked
 
 
 class ROIGD(GeneralizedRCNN):
@@ -74,7 +76,8 @@ class ROIGD(GeneralizedRCNN):
         if self.training:
             return {**rpn_losses, **self._training_losses(features, proposals, image_list.image_sizes, targets)}
         results = self._detect(features, proposals, image_list.image_sizes)
-        return self.transform.postprocess(results, image_list.image_sizes, original_sizes)
+        results = self.transform.postprocess(results, image_list.image_sizes, original_sizes)
+        return [reach_checked(r, image, self.config, self.config.grasp_top_k) for r, image in zip(results, images)]
 
     def _training_losses(self, features: dict[str, Tensor], proposals: list[Tensor],
                          image_sizes: list[tuple[int, int]], targets: list[dict[str, Tensor]]) -> dict[str, Tensor]:
@@ -118,7 +121,7 @@ class ROIGD(GeneralizedRCNN):
         rois = torch.cat(proposals)[index]
         class_logits, deltas = self.grasp_head(pooled[index])
         top = decode_top_grasps(self.coder, class_logits, deltas, self.coder.anchors(rois, self.grid),
-                                self.config.grasp_top_k)
+                                candidates_per_object(self.config))
         scores = calibrate_scores(top.scores, self.config.grasp_score_calibration)
         counts = [d.boxes.shape[0] for d in detections]
         return [{"boxes": d.boxes, "labels": d.labels, "scores": d.scores, "grasps": g, "grasp_scores": s}

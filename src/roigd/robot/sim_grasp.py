@@ -22,6 +22,16 @@ Each trial, in a fresh pybullet world (:mod:`roigd.robot.sim_scene`):
    *grasp success*: the target rose at least 10 cm, is held
    between the fingers, and no other object rose more than 3 cm.
 
+With ``pick="any"`` (beyond the paper: a robot clearing a pile, which may
+take any object) step 2 asks for no class: of every detected object the
+grasp executed is :meth:`roigd.api.DetectionResult.best_grasp`'s (the highest
+object score x grasp score) among the grasps steps 3's checks keep; its
+object is the visible object the detection's box found (IoU >=
+:data:`roigd.synth.verify.MATCH_IOU`; none: "no object matched", nothing
+executed), *prediction success* is the grasp's centre on that object's
+mask, *grasp success* that object lifted and held, nothing else. The scenes
+are the same as with ``pick="target"``; the target is not used.
+
 Trial ``t`` draws everything from ``SeedSequence([seed, kind, t, attempt])``:
 the same seed gives the same scenes for the network and for the oracle.
 """
@@ -43,12 +53,13 @@ from roigd.errors import DataError, UsageError
 from roigd.robot.clearance import drop_blocked_grasps, keep_grasps
 from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_MIN_HEIGHT, DEFAULT_OPENING_MARGIN
 from roigd.robot.pose import Intrinsics, camera_grasp_pose
-from roigd.robot.sim_scene import SCENE_KINDS, TrialScene, build_trial_scene
+from roigd.robot.sim_scene import SCENE_KINDS, TrialScene, build_trial_scene, other_bodies
 from roigd.synth.camera import pixels_to_world
 from roigd.synth.grasps import LabelConfig
 from roigd.synth.gripper import GraspOutcome, Gripper
 from roigd.synth.objects import CATEGORIES
 from roigd.synth.pose import PoseConfig
+from roigd.synth.verify import detected_object
 from roigd.viz import DrawnObject, draw_objects
 
 MAX_ATTEMPTS = 20
@@ -56,6 +67,12 @@ MAX_ATTEMPTS = 20
 
 TOUCHING_ATTEMPTS = 10
 """In ``multi`` runs, the first attempts of a trial require a target that touches another object."""
+
+PICKS = ("target", "any")
+"""What a trial asks for: the target's class (the paper's experiment) or any object."""
+
+NO_MATCH = "no object matched"
+"""Outcome of a ``pick="any"`` trial whose chosen detection found no visible object (nothing executed)."""
 
 
 @dataclass(frozen=True)
@@ -88,6 +105,9 @@ class SimGraspConfig:
         and 300 (multi-object success 190 -> 200 of 240 trials).
     pictures: trials drawn in the picture (the first ones).
     labels: grasp labelling and the gripper (its ``gripper`` is the one executed).
+    pick: ``"target"`` (ask for the target's class; ``min_score``,
+        ``fallback`` and ``rule`` choose among its grasps) or ``"any"`` (see
+        the module docstring; those three are not used).
     """
 
     scenes: str = "single"
@@ -104,10 +124,13 @@ class SimGraspConfig:
     max_blockage: float | None = DEFAULT_MAX_BLOCKAGE
     pictures: int = 6
     labels: LabelConfig = field(default_factory=LabelConfig)
+    pick: str = "target"
 
     def validate(self) -> None:
         if self.scenes not in SCENE_KINDS:
             raise UsageError(f"--scenes must be one of {', '.join(SCENE_KINDS)}, got {self.scenes!r}")
+        if self.pick not in PICKS:
+            raise UsageError(f"--pick must be one of {', '.join(PICKS)}, got {self.pick!r}")
         if self.trials < 1:
             raise UsageError(f"--trials must be at least 1, got {self.trials}")
         if self.rule not in GRASP_RULES:
@@ -126,12 +149,15 @@ class SimGraspConfig:
 class SimTrial:
     """One trial.
 
-    target: the class asked for. objects: visible objects in the scene.
-    touching: the target touched another object. predicted: the chosen grasp
-    lies on the target. success: the target was lifted and held, nothing else.
+    target: the class asked for (``pick="any"``: the class of the object the
+    chosen detection found, "none" when it found none). objects: visible
+    objects in the scene. touching: the scene's target touched another
+    object. predicted: the chosen grasp lies on the target (that object).
+    success: the target (that object) was lifted and held, nothing else.
     reason: "lifted", "no grasp chosen", "no depth", "not held",
-    "lifted another object" or "lifted too little". rise: target rise (metres).
-    grasp: the chosen (x, y, w, h, theta) or None.
+    "lifted another object", "lifted too little" or (``pick="any"``)
+    :data:`NO_MATCH`. rise: the target's rise (metres). grasp: the chosen
+    (x, y, w, h, theta) or None.
     """
 
     index: int
@@ -160,6 +186,7 @@ class SimGraspReport:
             by_class[t.target].append(t)
         return {
             "scenes": self.config.scenes, "mode": "oracle" if self.config.oracle else "model",
+            "pick": self.config.pick,
             "seed": self.config.seed, "size": [self.config.width, self.config.height],
             **_summary(self.trials),
             "outcomes": dict(sorted(Counter(t.reason for t in self.trials).items())),
@@ -216,11 +243,12 @@ def drop_low_grasps(result: DetectionResult, trial: TrialScene, min_height: floa
     return keep_grasps(result, high_enough)
 
 
-def _on_target(choice: GraspChoice | None, trial: TrialScene) -> bool:
+def _on_object(choice: GraspChoice | None, trial: TrialScene, position: int) -> bool:
+    """Whether the chosen grasp's centre lies on the mask of ``sample.objects[position]``."""
     if choice is None:
         return False
     u, v = int(round(choice.grasp[0])), int(round(choice.grasp[1]))
-    mask = trial.target_mask
+    mask = trial.sample.mask == trial.sample.objects[position].index
     return bool(0 <= v < mask.shape[0] and 0 <= u < mask.shape[1] and mask[v, u])
 
 
@@ -232,7 +260,10 @@ def _reason(outcome: GraspOutcome) -> str:
     return "not held" if not outcome.held else "lifted too little"
 
 
-def _execute(client: int, trial: TrialScene, grasp: np.ndarray, config: SimGraspConfig) -> tuple[str, float, bool]:
+def _execute(client: int, trial: TrialScene, grasp: np.ndarray, config: SimGraspConfig,
+             position: int) -> tuple[str, float, bool]:
+    """Execute ``grasp`` on ``sample.objects[position]``: outcome, its rise (metres), success."""
+    body = trial.bodies[position]
     cam = trial.scene.camera
     intrinsics = Intrinsics(fx=float(cam.K[0, 0]), fy=float(cam.K[1, 1]), cx=float(cam.K[0, 2]),
                             cy=float(cam.K[1, 2]), width=cam.width, height=cam.height)
@@ -241,8 +272,8 @@ def _execute(client: int, trial: TrialScene, grasp: np.ndarray, config: SimGrasp
     except DataError:
         return "no depth", 0.0, False
     gripper = Gripper.create(client, config.labels.gripper)
-    outcome = gripper.execute(pose.matrix, pose.width + config.opening_margin, trial.target_body,
-                              list(trial.other_bodies))
+    outcome = gripper.execute(pose.matrix, pose.width + config.opening_margin, body,
+                              list(other_bodies(trial.scene, body)))
     return _reason(outcome), outcome.owner_rise, outcome.success
 
 
@@ -263,33 +294,51 @@ def run_trial(client: int, index: int, config: SimGraspConfig, detector: Detecto
         result = oracle_result(trial)
     else:
         result = detector(trial.rendering.rgb, depth=trial.rendering.depth)
-    # only the target's class can be chosen: filter (and pose) no other object's grasps
-    result = replace(result, objects=result.objects_named(trial.target_name))
+    if config.pick == "target":  # only the target's class can be chosen: filter (and pose) no other's grasps
+        result = replace(result, objects=result.objects_named(trial.target_name))
     if config.min_height > 0:
         result = drop_low_grasps(result, trial, config.min_height, config.labels.gripper.floor_z)
     if config.max_blockage is not None:
         cam = trial.scene.camera
         result = drop_blocked_grasps(result, trial.rendering.depth, cam.K, cam.cam_to_world, config.max_blockage,
                                      config.opening_margin, config.labels.gripper)
-    choice = result.grasp_for(trial.target_name, config.min_score, fallback=config.fallback, rule=config.rule)
+    if config.pick == "target":
+        choice = result.grasp_for(trial.target_name, config.min_score, fallback=config.fallback, rule=config.rule)
+        position: int | None = trial.target
+    else:
+        choice = result.best_grasp()
+        position = None if choice is None else _found_object(choice, trial)
     if choice is None:
         reason, rise, success = "no grasp chosen", 0.0, False
+    elif position is None:
+        reason, rise, success = NO_MATCH, 0.0, False
     else:
-        reason, rise, success = _execute(client, trial, choice.grasp, config)
-    row = SimTrial(index=index, target=trial.target_name, objects=len(trial.sample.objects),
-                   touching=trial.touching, predicted=_on_target(choice, trial), success=success, reason=reason,
-                   rise=rise, grasp=None if choice is None else tuple(float(v) for v in choice.grasp),
+        reason, rise, success = _execute(client, trial, choice.grasp, config, position)
+    name = trial.sample.objects[position].name if position is not None else "none"
+    row = SimTrial(index=index, target=name, objects=len(trial.sample.objects), touching=trial.touching,
+                   predicted=position is not None and _on_object(choice, trial, position), success=success,
+                   reason=reason, rise=rise, grasp=None if choice is None else tuple(float(v) for v in choice.grasp),
                    above_threshold=choice is not None and choice.above_threshold)
     return row, trial, choice
 
 
-def trial_picture(trial: TrialScene, row: SimTrial, choice: GraspChoice | None) -> Image.Image:
-    """The trial's image with the target's box and the chosen grasp, captioned with the outcome."""
+def _found_object(choice: GraspChoice, trial: TrialScene) -> int | None:
+    """Position in ``sample.objects`` of the visible object the chosen detection's box found (None: none)."""
+    index = detected_object(choice.obj.box, trial.sample.annotation)
+    return next((k for k, o in enumerate(trial.sample.objects) if o.index == index), None) if index else None
+
+
+def trial_picture(trial: TrialScene, row: SimTrial, choice: GraspChoice | None, pick: str = "target") -> Image.Image:
+    """The trial's image with the target's box (``pick="any"``: the chosen detection's; none without a
+    choice) and the chosen grasp, captioned with the outcome."""
     grasps = np.zeros((0, 5)) if choice is None else choice.grasp[None]
-    box = trial.sample.objects[trial.target].box
     verdict = "OK" if row.success else row.reason
-    return draw_objects(trial.rendering.rgb, [DrawnObject(box=box, label=f"{row.target}: {verdict}",
-                                                          grasps=grasps)])
+    if pick == "any":
+        boxes = [] if choice is None else [choice.obj.box]
+    else:
+        boxes = [trial.sample.objects[trial.target].box]
+    return draw_objects(trial.rendering.rgb, [DrawnObject(box=box, label=f"{row.target}: {verdict}", grasps=grasps)
+                                              for box in boxes])
 
 
 def picture_grid(pictures: list[Image.Image], columns: int = 3) -> Image.Image:
@@ -329,7 +378,7 @@ def sim_grasp(config: SimGraspConfig, detector: Detector | None = None, progress
             row, trial, choice = run_trial(client, index, config, None if config.oracle else detector, texture_dir)
             report.trials.append(row)
             if len(pictures) < config.pictures:
-                pictures.append(trial_picture(trial, row, choice))
+                pictures.append(trial_picture(trial, row, choice, config.pick))
             bar.update()
     finally:
         bar.close()

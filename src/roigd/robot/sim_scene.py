@@ -39,26 +39,25 @@ class TrialScene:
     sample: the ground truth of the render (objects numbered 1.., labelled
         grasps, mask of object indices).
     target: position of the target in ``sample.objects``.
-    target_body: its pybullet body id; other_bodies: every other object's.
     touching: the target touches another object.
+    bodies: the pybullet body id of each of ``sample.objects``.
     """
 
     scene: Scene
     rendering: Rendering
     sample: Sample
     target: int
-    target_body: int
-    other_bodies: tuple[int, ...]
     touching: bool
+    bodies: tuple[int, ...]
 
     @property
     def target_name(self) -> str:
         return self.sample.objects[self.target].name
 
-    @property
-    def target_mask(self) -> np.ndarray:
-        """(H, W) bool: the target's visible pixels."""
-        return self.sample.mask == self.sample.objects[self.target].index
+
+def other_bodies(scene: Scene, body: int) -> tuple[int, ...]:
+    """The body ids of every object in ``scene`` (visible or not) but ``body``."""
+    return tuple(o.body for o in scene.objects if o.body != body)
 
 
 def _touches(client: int, body: int, others: list[int]) -> bool:
@@ -104,10 +103,9 @@ def build_trial_scene(client: int, kind: str, rng: np.random.Generator, texture_
     if picked is None:
         return None
     target, touching = picked
-    body = scene.objects[visible[target]].body
-    others = tuple(o.body for o in scene.objects if o.body != body)
-    return TrialScene(scene=scene, rendering=rendering, sample=sample, target=target, target_body=body,
-                      other_bodies=others, touching=touching)
+    bodies = tuple(scene.objects[v].body for v in visible)
+    return TrialScene(scene=scene, rendering=rendering, sample=sample, target=target, touching=touching,
+                      bodies=bodies)
 
 
 def render_one_scene(seed: int, kind: str = "multi", width: int = 640, height: int = 480) -> tuple[Scene, Rendering]:

@@ -246,7 +246,7 @@ def _object_under(grasp: np.ndarray, mask: np.ndarray) -> int:
     return int(mask[v, u]) if 0 <= u < w and 0 <= v < h else 0
 
 
-def _detected_object(box: np.ndarray, annotation: Annotation) -> int:
+def detected_object(box: np.ndarray, annotation: Annotation) -> int:
     """Object index (0: none) of the labelled object the box overlaps most, if by IoU >= MATCH_IOU."""
     if not annotation.objects:
         return 0
@@ -321,7 +321,7 @@ def _prediction_trial(client: int, root: Path, dataset: VMRDDataset, i: int, ann
         raise DataError(root / "Masks", f"image {data.image_id!r} has no instance mask")
     box = chosen.box
     if box is not None:
-        index, missing = _detected_object(box, annotation), NO_MATCH
+        index, missing = detected_object(box, annotation), NO_MATCH
     else:
         index, missing = _object_under(grasp, data.mask), OFF_OBJECTS
     owner = next((o for o in data.objects if o.index == index), None) if index else None

@@ -129,18 +129,22 @@ class LoadedModel:
 
 
 def model_from_checkpoint(checkpoint: Checkpoint, source: str | Path | None = None,
-                          device: str | torch.device = "cpu") -> LoadedModel:
+                          device: str | torch.device = "cpu", changes: dict | None = None) -> LoadedModel:
     """Build the network a checkpoint describes and load its weights.
 
     The network is built without downloading or reading backbone weights
     (``weights=None``, the same normalisation layers): the state dict holds
-    every weight. DataError if the weights do not fit.
+    every weight. ``changes``: model settings of inference to change (e.g.
+    ``{"grasp_min_height": 0.006}``; validated, UsageError if bad). DataError
+    if the weights do not fit.
     """
     try:
         config = ModelConfig.from_dict(checkpoint.model_config)
         label_map = LabelMap.from_dict(checkpoint.label_map)
     except (RoigdError, KeyError, TypeError, ValueError) as exc:
         raise DataError(source, f"bad config in checkpoint: {exc}") from None
+    if changes:
+        config = config.replace(**changes)
     offline = config.replace(weights=None, norm_layer=config.resolved_norm_layer)
     model = build_model(checkpoint.model_kind, label_map.num_classes, offline)
     try:
@@ -153,6 +157,6 @@ def model_from_checkpoint(checkpoint: Checkpoint, source: str | Path | None = No
                        step=checkpoint.step)
 
 
-def load_model(path: str | Path, device: str | torch.device = "cpu") -> LoadedModel:
-    """:func:`load_checkpoint` then :func:`model_from_checkpoint`."""
-    return model_from_checkpoint(load_checkpoint(path), source=path, device=device)
+def load_model(path: str | Path, device: str | torch.device = "cpu", changes: dict | None = None) -> LoadedModel:
+    """:func:`load_checkpoint` then :func:`model_from_checkpoint` (``changes``: see there)."""
+    return model_from_checkpoint(load_checkpoint(path), source=path, device=device, changes=changes)

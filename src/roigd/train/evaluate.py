@@ -108,6 +108,9 @@ class EvalRequest:
     split: the split to run on (None: the whole data set).
     predictions_path: where to write the predictions file (None: nowhere).
     batch_size: images per forward pass. device: ``cpu`` or ``cuda``.
+    min_grasp_height: metres, the reach check at inference (the model's
+        ``grasp_min_height``, :mod:`roigd.model.reach`; needs depth images);
+        None: the checkpoint's setting (off unless it says otherwise).
     """
 
     checkpoint: str | Path | None = None
@@ -116,6 +119,7 @@ class EvalRequest:
     batch_size: int = 1
     device: str = "cpu"
     progress: bool = True
+    min_grasp_height: float | None = None
 
 
 def class_agnostic(predictions: list[ImagePredictions]) -> list[ImagePredictions]:
@@ -135,7 +139,8 @@ def evaluate_loaded(loaded: LoadedModel, dataset: GraspDataset, split_ids: Seque
     highest-scoring ROI, judged by the rectangle metric.
     """
     part = dataset if split_ids is None else dataset.subset(split_ids)
-    torch_set = GraspTorchDataset(part, loaded.label_map, loaded.config.input_mode, with_targets=False)
+    torch_set = GraspTorchDataset(part, loaded.label_map, loaded.config.input_mode, with_targets=False,
+                                  keep_depth=loaded.config.needs_depth)
     predictions = predict(loaded.model, torch_set, batch_size=request.batch_size, device=request.device,
                           progress=request.progress)
     if dataset.single_object:
@@ -151,6 +156,7 @@ def evaluate(dataset: GraspDataset, request: EvalRequest) -> EvalResult:
     """Load the requested checkpoint and evaluate it on ``request.split`` of ``dataset``."""
     if request.batch_size < 1:
         raise UsageError(f"batch size must be >= 1, got {request.batch_size}")
-    loaded = load_model(resolve_checkpoint(request.checkpoint), device=request.device)
+    changes = None if request.min_grasp_height is None else {"grasp_min_height": request.min_grasp_height}
+    loaded = load_model(resolve_checkpoint(request.checkpoint), device=request.device, changes=changes)
     split_ids = dataset.split_ids(request.split) if request.split else None
     return evaluate_loaded(loaded, dataset, split_ids, request)
