@@ -1,7 +1,8 @@
 """The shipped ROI-GD against the shipped cascade on held-out synthetic sets, in one command.
 
 Usage: python benchmarks/bench_heldout.py [--data-dir data] [--sets test,test-v2,seed21,single,single-v2]
-                                           [--cascade models/cascade-synth.pt] [--resamples 1000] [--json]
+                                           [--cascade models/cascade-synth.pt] [--resamples 1000]
+                                           [--min-grasp-height 0.006] [--json]
 
 Makes each set that is not in ``--data-dir`` yet (``roigd synth``, the README's seeds: never used
 in training), runs ``roigd eval`` with the default model and with the cascade (``--cascade``; the
@@ -49,8 +50,10 @@ def roigd(*args: str) -> str:
     return done.stdout
 
 
-def heldout(name: str, data_dir: Path, resamples: int, cascade: Path = CASCADE) -> dict:
-    """Make set ``name`` if needed, evaluate the default model and ``cascade`` on it and compare them."""
+def heldout(name: str, data_dir: Path, resamples: int, cascade: Path = CASCADE,
+            min_grasp_height: float | None = None) -> dict:
+    """Make set ``name`` if needed, evaluate the default model and ``cascade`` on it and compare them
+    (both with the reach check at ``min_grasp_height`` metres if given)."""
     folder, synth_args = SETS[name]
     root = data_dir / folder
     if not (root / "meta.json").is_file():
@@ -59,9 +62,11 @@ def heldout(name: str, data_dir: Path, resamples: int, cascade: Path = CASCADE) 
     out = data_dir / "heldout-predictions"
     out.mkdir(parents=True, exist_ok=True)
     data = ["--data", str(root), "--format", "vmrd", "--split", "test"]
-    roigd_preds, cascade_preds = out / f"roigd-{name}.json", out / f"{cascade.stem}-{name}.json"
-    roigd("eval", *data, "--predictions", str(roigd_preds), "--json")
-    roigd("eval", "--checkpoint", str(cascade), *data, "--predictions", str(cascade_preds), "--json")
+    reach = [] if min_grasp_height is None else ["--min-grasp-height", str(min_grasp_height)]
+    tag = "" if min_grasp_height is None else f"-reach{min_grasp_height:g}"
+    roigd_preds, cascade_preds = out / f"roigd-{name}{tag}.json", out / f"{cascade.stem}-{name}{tag}.json"
+    roigd("eval", *data, *reach, "--predictions", str(roigd_preds), "--json")
+    roigd("eval", "--checkpoint", str(cascade), *data, *reach, "--predictions", str(cascade_preds), "--json")
     compared = json.loads(roigd("compare", str(cascade_preds), str(roigd_preds), *data,
                                 "--resamples", str(resamples), "--json"))
     return {"set": name, "folder": str(root), "images": compared["images"], "metrics": compared["metrics"]}
@@ -80,6 +85,8 @@ def main() -> int:
     parser.add_argument("--sets", default=DEFAULT_SETS, help=f"comma-separated, of {', '.join(SETS)}")
     parser.add_argument("--cascade", type=Path, default=CASCADE, help="the cascade checkpoint to compare with")
     parser.add_argument("--resamples", type=int, default=1000, help="bootstrap draws of `roigd compare`")
+    parser.add_argument("--min-grasp-height", type=float, metavar="M",
+                        help="both models with the reach check (`roigd eval --min-grasp-height M`, e.g. 0.006)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
     names = [n.strip() for n in args.sets.split(",") if n.strip()]
@@ -88,12 +95,14 @@ def main() -> int:
         parser.error(f"--sets: unknown {', '.join(unknown) or '(none given)'}; known: {', '.join(SETS)}")
     if not args.cascade.is_file():
         parser.error(f"--cascade: {args.cascade} is not a file")
-    results = [heldout(name, args.data_dir, args.resamples, args.cascade) for name in names]
+    results = [heldout(name, args.data_dir, args.resamples, args.cascade, args.min_grasp_height) for name in names]
     if args.json:
-        print(json.dumps({"roigd": "default model", "cascade": str(args.cascade), "sets": results}))
+        print(json.dumps({"roigd": "default model", "cascade": str(args.cascade),
+                          "min_grasp_height": args.min_grasp_height, "sets": results}))
         return 0
     rows = [[r["set"], r["images"], *(_cell(r["metrics"].get(m)) for m in ROWS)] for r in results]
-    print("ROI-GD / cascade (ROI-GD - cascade, 95% of bootstrap draws), in %")
+    reach = "" if args.min_grasp_height is None else f", both with the reach check at {args.min_grasp_height:g} m"
+    print(f"ROI-GD / cascade (ROI-GD - cascade, 95% of bootstrap draws), in %{reach}")
     print(format_table(["set", "images", "mAP with grasp", "found-object grasp acc.", "top-1 grasp acc.",
                         "covered centre: grasp acc.", "other found: grasp acc."], rows))
     return 0

@@ -25,7 +25,7 @@ Each trial, in a fresh pybullet world (:mod:`roigd.robot.sim_scene`):
 With ``pick="any"`` (beyond the paper: a robot clearing a pile, which may
 take any object) step 2 asks for no class: of every detected object the
 grasp executed is :meth:`roigd.api.DetectionResult.best_grasp`'s (the highest
-object score x grasp score) among the grasps steps 3's checks keep; its
+object score x grasp score) among the grasps that step 3's checks keep; its
 object is the visible object the detection's box found (IoU >=
 :data:`roigd.synth.verify.MATCH_IOU`; none: "no object matched", nothing
 executed), *prediction success* is the grasp's centre on that object's
