@@ -161,7 +161,7 @@ def test_picking_any_object_with_the_oracle_and_a_network(tiny_checkpoint, tmp_p
     report = sim_grasp(config, progress=False).report
     summary = report.to_dict()
     _check_schema(summary, 4)
-    assert summary["pick"] == "any"
+    assert summary["pick"] == "any" and summary["min_score"] is None and summary["rule"] is None
     # the oracle's objects all score 1 with their labels: it executes the first object's first label, which is
     # on that object; the object may lie under another (then both rise: "lifted another object")
     assert summary["prediction_success"] == 1.0 and summary["grasp_success"] > 0

@@ -190,7 +190,9 @@ class SimGraspReport:
             "seed": self.config.seed, "size": [self.config.width, self.config.height],
             **_summary(self.trials),
             "outcomes": dict(sorted(Counter(t.reason for t in self.trials).items())),
-            "min_score": self.config.min_score, "rule": self.config.rule,
+            # the choice among the target's grasps: not used when any object will do
+            "min_score": self.config.min_score if self.config.pick == "target" else None,
+            "rule": self.config.rule if self.config.pick == "target" else None,
             "opening_margin": self.config.opening_margin, "min_height": self.config.min_height,
             "max_blockage": self.config.max_blockage,
             "below_threshold": sum(t.grasp is not None and not t.above_threshold for t in self.trials),
