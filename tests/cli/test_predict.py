@@ -129,3 +129,11 @@ def test_target_not_found_and_unknown(files, capsys):
     assert main(["predict", str(root / "a.png"), "--checkpoint", str(ckpt), "--target", "giraffe"]) == 2
     err = capsys.readouterr().err
     assert "unknown class 'giraffe'" in err and "ball, mug" in err and err.count("\n") == 1
+
+
+def test_target_any_is_refused_for_a_model_with_a_class_named_any(files, tiny_checkpoint, capsys):
+    root, _ = files
+    ckpt = tiny_checkpoint(root / "any.pt", ("any", "mug"))
+    assert main(["predict", str(root / "a.png"), "--checkpoint", str(ckpt), "--target", "any"]) == 2
+    err = capsys.readouterr().err
+    assert "class named 'any'" in err and err.count("\n") == 1

@@ -87,6 +87,8 @@ def run(args: argparse.Namespace) -> int:
     detector = Detector.load(args.checkpoint, device=args.device, min_grasp_height=args.min_grasp_height)
     if args.target not in (None, ANY_TARGET):  # before any image is read: grasp_for would say so on the first
         check_class_name(args.target, detector.class_names, "--target")
+    if args.target == ANY_TARGET and ANY_TARGET in detector.class_names:
+        raise UsageError(f"this model has a class named {ANY_TARGET!r}: --target {ANY_TARGET} would be ambiguous")
     predictions, poses, targets, tables = [], {}, {}, []
     for k, path in enumerate(args.images):
         rgb = as_rgb(path)
