@@ -79,3 +79,9 @@ def test_depth_missing_becomes_zero():
     assert out[3].tolist() == [[0.0, 1.0, 0.0], [0.5, 0.0, 2.0]]
     with pytest.raises(ValueError):
         compose_input(image, None, "rgd")
+    # an RGB network with the reach check keeps the depth channel, and needs it
+    kept = compose_input(image, depth, "rgb", keep_depth=True)
+    assert kept.shape == (4, 2, 3) and kept[3].tolist() == out[3].tolist()
+    assert compose_input(image, depth, "rgb").shape == (3, 2, 3)
+    with pytest.raises(ValueError, match="reach check"):
+        compose_input(image, None, "rgb", keep_depth=True)

@@ -121,7 +121,8 @@ def compose_input(image: np.ndarray, depth: np.ndarray | None, mode: str, keep_d
     if mode == "rgb" and not keep_depth:
         return rgb
     if depth is None:
-        raise ValueError(f"input mode {mode!r} needs depth, and this image has none")
+        why = f"input mode {mode!r}" if mode != "rgb" else "the reach check (keep_depth)"
+        raise ValueError(f"{why} needs depth, and this image has none")
     d = np.nan_to_num(np.asarray(depth, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
     d_t = torch.from_numpy(np.clip(d, 0.0, None))[None]
     return torch.cat([rgb, d_t], dim=0)
