@@ -2,7 +2,7 @@
 
 Usage: python benchmarks/bench_heldout.py [--data-dir data] [--sets test,test-v2,seed21,single,single-v2]
                                            [--cascade models/cascade-synth.pt] [--resamples 1000]
-                                           [--min-grasp-height 0.006] [--json]
+                                           [--min-grasp-height 0.006] [--dense] [--json]
 
 Makes each set that is not in ``--data-dir`` yet (``roigd synth``, the README's seeds: never used
 in training), runs ``roigd eval`` with the default model and with the cascade (``--cascade``; the
@@ -51,9 +51,10 @@ def roigd(*args: str) -> str:
 
 
 def heldout(name: str, data_dir: Path, resamples: int, cascade: Path = CASCADE,
-            min_grasp_height: float | None = None) -> dict:
+            min_grasp_height: float | None = None, dense: bool = False) -> dict:
     """Make set ``name`` if needed, evaluate the default model and ``cascade`` on it and compare them
-    (both with the reach check at ``min_grasp_height`` metres if given)."""
+    (both with the reach check at ``min_grasp_height`` metres if given; with ``dense`` the predictions
+    are judged against the set's dense labels, ``FOLDER-dense`` made by ``roigd synth-relabel`` if missing)."""
     folder, synth_args = SETS[name]
     root = data_dir / folder
     if not (root / "meta.json").is_file():
@@ -67,9 +68,15 @@ def heldout(name: str, data_dir: Path, resamples: int, cascade: Path = CASCADE,
     roigd_preds, cascade_preds = out / f"roigd-{name}{tag}.json", out / f"{cascade.stem}-{name}{tag}.json"
     roigd("eval", *data, *reach, "--predictions", str(roigd_preds), "--json")
     roigd("eval", "--checkpoint", str(cascade), *data, *reach, "--predictions", str(cascade_preds), "--json")
-    compared = json.loads(roigd("compare", str(cascade_preds), str(roigd_preds), *data,
-                                "--resamples", str(resamples), "--json"))
-    return {"set": name, "folder": str(root), "images": compared["images"], "metrics": compared["metrics"]}
+    judged = root
+    if dense:
+        judged = data_dir / f"{folder}-dense"
+        if not (judged / "meta.json").is_file():
+            print(f"relabelling {root} into {judged}", file=sys.stderr)
+            roigd("synth-relabel", str(root), str(judged), "--workers", "2")
+    compared = json.loads(roigd("compare", str(cascade_preds), str(roigd_preds), "--data", str(judged),
+                                "--format", "vmrd", "--split", "test", "--resamples", str(resamples), "--json"))
+    return {"set": name, "folder": str(judged), "images": compared["images"], "metrics": compared["metrics"]}
 
 
 def _cell(metric: dict | None) -> str:
@@ -87,6 +94,8 @@ def main() -> int:
     parser.add_argument("--resamples", type=int, default=1000, help="bootstrap draws of `roigd compare`")
     parser.add_argument("--min-grasp-height", type=float, metavar="M",
                         help="both models with the reach check (`roigd eval --min-grasp-height M`, e.g. 0.006)")
+    parser.add_argument("--dense", action="store_true",
+                        help="judge against the sets' dense labels (made into FOLDER-dense by `roigd synth-relabel`)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
     names = [n.strip() for n in args.sets.split(",") if n.strip()]
@@ -95,14 +104,16 @@ def main() -> int:
         parser.error(f"--sets: unknown {', '.join(unknown) or '(none given)'}; known: {', '.join(SETS)}")
     if not args.cascade.is_file():
         parser.error(f"--cascade: {args.cascade} is not a file")
-    results = [heldout(name, args.data_dir, args.resamples, args.cascade, args.min_grasp_height) for name in names]
+    results = [heldout(name, args.data_dir, args.resamples, args.cascade, args.min_grasp_height, args.dense)
+               for name in names]
     if args.json:
         print(json.dumps({"roigd": "default model", "cascade": str(args.cascade),
-                          "min_grasp_height": args.min_grasp_height, "sets": results}))
+                          "min_grasp_height": args.min_grasp_height, "dense": args.dense, "sets": results}))
         return 0
     rows = [[r["set"], r["images"], *(_cell(r["metrics"].get(m)) for m in ROWS)] for r in results]
     reach = "" if args.min_grasp_height is None else f", both with the reach check at {args.min_grasp_height:g} m"
-    print(f"ROI-GD / cascade (ROI-GD - cascade, 95% of bootstrap draws), in %{reach}")
+    labels = ", dense labels" if args.dense else ""
+    print(f"ROI-GD / cascade (ROI-GD - cascade, 95% of bootstrap draws), in %{reach}{labels}")
     print(format_table(["set", "images", "mAP with grasp", "found-object grasp acc.", "top-1 grasp acc.",
                         "covered centre: grasp acc.", "other found: grasp acc."], rows))
     return 0
