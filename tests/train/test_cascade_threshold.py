@@ -14,7 +14,7 @@ from roigd.data.torch_dataset import GraspTorchDataset
 from roigd.data.vmrd import VMRDDataset
 from roigd.errors import UsageError
 from roigd.train.cascade_threshold import _run_once, choose_cascade_threshold, replay_cascade
-from roigd.train.checkpoint import load_checkpoint, load_model
+from roigd.train.checkpoint import load_checkpoint, load_model, save_checkpoint
 from roigd.train.combine import combine_cascade
 from tests.train.test_combine import _save
 
@@ -77,6 +77,12 @@ def test_refusals(tmp_path, tiny_vmrd, capsys) -> None:
     assert main(["calibrate", "--checkpoint", str(fcgn), "--data", str(tiny_vmrd), "--format", "vmrd",
                  str(tmp_path / "out.pt")]) == 2
     assert "fcgn.pt: calibrate fits ROI-GD's grasp scores or the cascade's" in capsys.readouterr().err
+    assert not (tmp_path / "out.pt").exists()
+    checked = tmp_path / "checked.pt"
+    ckpt = load_checkpoint(source)
+    save_checkpoint(checked, dataclasses.replace(ckpt, model_config={**ckpt.model_config, "grasp_min_height": 0.006}))
+    with pytest.raises(UsageError, match="replaying the cascade without the reach check"):
+        choose_cascade_threshold(checked, data, None, tmp_path / "out.pt", progress=False)
     assert not (tmp_path / "out.pt").exists()
 
 

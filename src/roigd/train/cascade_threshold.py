@@ -95,7 +95,9 @@ def choose_cascade_threshold(source: str | Path, dataset: GraspDataset, split_id
     that rule; None keeps the checkpoint's); weights and everything else
     unchanged. ``checkpoint``: ``source`` already loaded (read from ``source``
     when None). UsageError for a model other than the cascade, a data set
-    without objects, an unknown rule, or an empty or out-of-range grid.
+    without objects, an unknown rule, a checkpoint with the reach check set
+    (``grasp_min_height``: the replay does not apply it), or an empty or
+    out-of-range grid.
     """
     checkpoint = load_checkpoint(source) if checkpoint is None else checkpoint
     if checkpoint.model_kind != "cascade":
@@ -108,6 +110,9 @@ def choose_cascade_threshold(source: str | Path, dataset: GraspDataset, split_id
     if not grid or grid[0] < 0.0 or grid[-1] >= 1.0:
         raise UsageError(f"thresholds must lie in [0, 1), got {grid}")
     loaded = model_from_checkpoint(checkpoint, source=source)
+    if loaded.config.grasp_min_height is not None:  # _run_once calls the two networks, not the cascade's forward
+        raise UsageError(f"{source}: the threshold is chosen by replaying the cascade without the reach check; "
+                         "this checkpoint has grasp_min_height set")
     config = loaded.config if rule is None else loaded.config.replace(cascade_grasp_rule=rule)
     part = dataset if split_ids is None else dataset.subset(split_ids)
     torch_set = GraspTorchDataset(part, loaded.label_map, loaded.config.input_mode, with_targets=False)
