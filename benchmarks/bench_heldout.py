@@ -50,6 +50,11 @@ def roigd(*args: str) -> str:
     return done.stdout
 
 
+def _data_args(root: Path) -> list[str]:
+    """The ``--data ... --format vmrd --split test`` arguments of a held-out set's folder."""
+    return ["--data", str(root), "--format", "vmrd", "--split", "test"]
+
+
 def heldout(name: str, data_dir: Path, resamples: int, cascade: Path = CASCADE,
             min_grasp_height: float | None = None, dense: bool = False) -> dict:
     """Make set ``name`` if needed, evaluate the default model and ``cascade`` on it and compare them
@@ -62,7 +67,7 @@ def heldout(name: str, data_dir: Path, resamples: int, cascade: Path = CASCADE,
         roigd("synth", str(root), *synth_args, "--workers", "2", "--test-fraction", "1")
     out = data_dir / "heldout-predictions"
     out.mkdir(parents=True, exist_ok=True)
-    data = ["--data", str(root), "--format", "vmrd", "--split", "test"]
+    data = _data_args(root)
     reach = [] if min_grasp_height is None else ["--min-grasp-height", str(min_grasp_height)]
     tag = "" if min_grasp_height is None else f"-reach{min_grasp_height:g}"
     roigd_preds, cascade_preds = out / f"roigd-{name}{tag}.json", out / f"{cascade.stem}-{name}{tag}.json"
@@ -74,8 +79,8 @@ def heldout(name: str, data_dir: Path, resamples: int, cascade: Path = CASCADE,
         if not (judged / "meta.json").is_file():
             print(f"relabelling {root} into {judged}", file=sys.stderr)
             roigd("synth-relabel", str(root), str(judged), "--workers", "2")
-    compared = json.loads(roigd("compare", str(cascade_preds), str(roigd_preds), "--data", str(judged),
-                                "--format", "vmrd", "--split", "test", "--resamples", str(resamples), "--json"))
+    compared = json.loads(roigd("compare", str(cascade_preds), str(roigd_preds), *_data_args(judged),
+                                "--resamples", str(resamples), "--json"))
     return {"set": name, "folder": str(judged), "images": compared["images"], "metrics": compared["metrics"]}
 
 
