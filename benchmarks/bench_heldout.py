@@ -2,7 +2,7 @@
 
 Usage: python benchmarks/bench_heldout.py [--data-dir data] [--sets test,test-v2,seed21,single,single-v2]
                                            [--cascade models/cascade-synth.pt] [--resamples 1000]
-                                           [--min-grasp-height 0.006] [--dense] [--json]
+                                           [--min-grasp-height 0.006] [--dense] [--label-draws N] [--json]
 
 Makes each set that is not in ``--data-dir`` yet (``roigd synth``, the README's seeds: never used
 in training), runs ``roigd eval`` with the default model and with the cascade (``--cascade``; the
@@ -11,7 +11,11 @@ the sets, in ``DATA_DIR/heldout-predictions/``, named by the checkpoint), and ``
 on each pair. Prints one table (mAP with grasp and the lead with its 95% bootstrap interval,
 found-object and top-1 grasp accuracy, and on masked sets the accuracy on objects whose box
 centre another object covers), or with ``--json`` one JSON object. About 15 minutes for the
-five sets on 2 CPU cores, most of it making the sets; a second run reuses them.
+five sets on 2 CPU cores, most of it making the sets; a second run reuses them. With
+``--label-draws N`` each set is also labelled N more times with its own settings from other random
+candidates (``roigd synth-relabel --draw K`` into ``FOLDER-drawK``, or ``FOLDER-dense-drawK``; made
+once) and ``roigd compare --labels`` averages over all of them: the labeller's luck, like the
+choice of scenes, moves a lead by a few points.
 """
 
 from __future__ import annotations
@@ -55,11 +59,31 @@ def _data_args(root: Path) -> list[str]:
     return ["--data", str(root), "--format", "vmrd", "--split", "test"]
 
 
+def _relabelled(root: Path, out: Path, *args: str) -> Path:
+    """``out``: ``root`` relabelled by ``roigd synth-relabel ROOT OUT ARGS`` (made if missing)."""
+    if not (out / "meta.json").is_file():
+        print(f"relabelling {root} into {out}", file=sys.stderr)
+        roigd("synth-relabel", str(root), str(out), *args, "--workers", "2")
+    return out
+
+
+def _label_draws(root: Path, judged: Path, draws: int, dense: bool) -> list[Path]:
+    """``draws`` more labellings of ``root``'s scenes with ``judged``'s settings (module doc)."""
+    if dense:
+        settings: list[str] = []
+    else:
+        labels = json.loads((root / "meta.json").read_text())["labels"]
+        settings = ["--label-tries", str(labels["tries_per_object"]), "--label-max", str(labels["max_per_object"])]
+    return [_relabelled(root, judged.with_name(f"{judged.name}-draw{k}"), *settings, "--draw", str(k))
+            for k in range(1, draws + 1)]
+
+
 def heldout(name: str, data_dir: Path, resamples: int, cascade: Path = CASCADE,
-            min_grasp_height: float | None = None, dense: bool = False) -> dict:
+            min_grasp_height: float | None = None, dense: bool = False, label_draws: int = 0) -> dict:
     """Make set ``name`` if needed, evaluate the default model and ``cascade`` on it and compare them
     (both with the reach check at ``min_grasp_height`` metres if given; with ``dense`` the predictions
-    are judged against the set's dense labels, ``FOLDER-dense`` made by ``roigd synth-relabel`` if missing)."""
+    are judged against the set's dense labels, ``FOLDER-dense`` made by ``roigd synth-relabel`` if missing;
+    with ``label_draws`` N against N more labellings too, see the module doc)."""
     folder, synth_args = SETS[name]
     root = data_dir / folder
     if not (root / "meta.json").is_file():
@@ -73,15 +97,12 @@ def heldout(name: str, data_dir: Path, resamples: int, cascade: Path = CASCADE,
     roigd_preds, cascade_preds = out / f"roigd-{name}{tag}.json", out / f"{cascade.stem}-{name}{tag}.json"
     roigd("eval", *data, *reach, "--predictions", str(roigd_preds), "--json")
     roigd("eval", "--checkpoint", str(cascade), *data, *reach, "--predictions", str(cascade_preds), "--json")
-    judged = root
-    if dense:
-        judged = data_dir / f"{folder}-dense"
-        if not (judged / "meta.json").is_file():
-            print(f"relabelling {root} into {judged}", file=sys.stderr)
-            roigd("synth-relabel", str(root), str(judged), "--workers", "2")
-    compared = json.loads(roigd("compare", str(cascade_preds), str(roigd_preds), *_data_args(judged),
+    judged = _relabelled(root, data_dir / f"{folder}-dense") if dense else root
+    others = [arg for path in _label_draws(root, judged, label_draws, dense) for arg in ("--labels", str(path))]
+    compared = json.loads(roigd("compare", str(cascade_preds), str(roigd_preds), *_data_args(judged), *others,
                                 "--resamples", str(resamples), "--json"))
-    return {"set": name, "folder": str(judged), "images": compared["images"], "metrics": compared["metrics"]}
+    return {"set": name, "folder": str(judged), "images": compared["images"], "labellings": compared["labellings"],
+            "metrics": compared["metrics"]}
 
 
 def _cell(metric: dict | None) -> str:
@@ -101,23 +122,30 @@ def main() -> int:
                         help="both models with the reach check (`roigd eval --min-grasp-height M`, e.g. 0.006)")
     parser.add_argument("--dense", action="store_true",
                         help="judge against the sets' dense labels (made into FOLDER-dense by `roigd synth-relabel`)")
+    parser.add_argument("--label-draws", type=int, default=0, metavar="N",
+                        help="also judge against N more labellings of each set from other random candidates "
+                             "(`roigd synth-relabel --draw K`, made once) and average (default 0)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
+    if args.label_draws < 0:
+        parser.error(f"--label-draws must be 0 or more, got {args.label_draws}")
     names = [n.strip() for n in args.sets.split(",") if n.strip()]
     unknown = [n for n in names if n not in SETS]
     if unknown or not names:
         parser.error(f"--sets: unknown {', '.join(unknown) or '(none given)'}; known: {', '.join(SETS)}")
     if not args.cascade.is_file():
         parser.error(f"--cascade: {args.cascade} is not a file")
-    results = [heldout(name, args.data_dir, args.resamples, args.cascade, args.min_grasp_height, args.dense)
-               for name in names]
+    results = [heldout(name, args.data_dir, args.resamples, args.cascade, args.min_grasp_height, args.dense,
+                       args.label_draws) for name in names]
     if args.json:
         print(json.dumps({"roigd": "default model", "cascade": str(args.cascade),
-                          "min_grasp_height": args.min_grasp_height, "dense": args.dense, "sets": results}))
+                          "min_grasp_height": args.min_grasp_height, "dense": args.dense,
+                          "label_draws": args.label_draws, "sets": results}))
         return 0
     rows = [[r["set"], r["images"], *(_cell(r["metrics"].get(m)) for m in ROWS)] for r in results]
     reach = "" if args.min_grasp_height is None else f", both with the reach check at {args.min_grasp_height:g} m"
-    labels = ", dense labels" if args.dense else ""
+    labels = (", dense labels" if args.dense else "") + (
+        f", the mean over {args.label_draws + 1} labellings of each set" if args.label_draws else "")
     print(f"ROI-GD / cascade (ROI-GD - cascade, 95% of bootstrap draws), in %{reach}{labels}")
     print(format_table(["set", "images", "mAP with grasp", "found-object grasp acc.", "top-1 grasp acc.",
                         "covered centre: grasp acc.", "other found: grasp acc."], rows))

@@ -136,3 +136,90 @@ def test_cli_compare_json_table_and_errors(tmp_path: Path, capsys: pytest.Captur
                              "--format", "vmrd")
     assert code == 2 and out == "" and len(err.strip().splitlines()) == 1
     assert "c.json" in err and "image '99999' is not in the vmrd data set" in err
+
+
+def relabelled(data: MemoryDataset, rng: np.random.Generator) -> MemoryDataset:
+    """The same images and objects with other grasp labels: each label kept, turned by 60 degrees
+    (no longer matching the predictions) or dropped."""
+    anns = []
+    for image_id in data.ids:
+        ann = data.load_annotation(image_id)
+        fate = rng.integers(0, 3, ann.grasps.shape[0])
+        grasps = ann.grasps.copy()
+        grasps[fate == 1, 4] += 60.0
+        keep = fate < 2
+        anns.append(Annotation(image_id=image_id, size=ann.size, objects=ann.objects, grasps=grasps[keep],
+                               grasp_owner=ann.grasp_owner[keep]))
+    return MemoryDataset(anns)
+
+
+def test_several_labellings_are_averaged_and_drawn_too() -> None:
+    rng = np.random.default_rng(5)
+    data, preds = random_scenes(rng, 30)
+    other = relabelled(data, rng)
+    truth = {i: ground_truth_predictions(data.load_annotation(i), True) for i in data.ids}
+    a, b = [judge(data, preds), judge(other, preds)], [judge(data, truth), judge(other, truth)]
+    one = paired_bootstrap(a[0], b[0], resamples=100, seed=2)
+    assert paired_bootstrap(a[:1], b[:1], resamples=100, seed=2) == one  # one labelling: the plain bootstrap
+    both = paired_bootstrap(a, b, resamples=100, seed=2)
+    second = paired_bootstrap(a[1], b[1], resamples=100, seed=2)
+    for name in METRICS:
+        assert both[name].a == pytest.approx((one[name].a + second[name].a) / 2), name
+        assert both[name].b == pytest.approx((one[name].b + second[name].b) / 2), name
+    assert second["map_grasp"].b < one["map_grasp"].b == 1.0  # the other labelling judges differently
+    assert both["map_object"].a == pytest.approx(one["map_object"].a)  # boxes are the same
+    with pytest.raises(ValueError, match="labellings"):
+        paired_bootstrap(a, b[:1], resamples=10)
+
+
+def test_the_labellings_luck_widens_the_interval() -> None:
+    # Ten copies of one scene: drawing images changes nothing. B's grasp is the label of the first
+    # labelling, A's the label of the second: B ahead by 1 on the first, behind by 1 on the second.
+    mug = (GraspObject(index=1, name="mug", box=np.array([10.0, 10.0, 60.0, 50.0])),)
+    first, second = [35.0, 30.0, 30.0, 10.0, 0.0], [35.0, 30.0, 30.0, 10.0, 60.0]
+    labellings = [MemoryDataset([Annotation(image_id=f"s{i}", size=(90, 160), objects=mug, grasps=[g],
+                                            grasp_owner=[0]) for i in range(10)]) for g in (first, second)]
+
+    def predictions(grasp: list[float]) -> dict[str, ImagePredictions]:
+        return {f"s{i}": ImagePredictions(f"s{i}", [Detection(label="mug", score=0.9, box=[10, 10, 60, 50],
+                                                              grasps=[grasp], grasp_scores=[0.9])])
+                for i in range(10)}
+
+    a = [judge(d, predictions(second)) for d in labellings]
+    b = [judge(d, predictions(first)) for d in labellings]
+    alone = paired_bootstrap(a[0], b[0], resamples=200)["grasp_accuracy"]
+    assert (alone.difference, alone.low, alone.high) == (1.0, 1.0, 1.0)
+    both = paired_bootstrap(a, b, resamples=200)["grasp_accuracy"]
+    assert (both.a, both.b, both.difference) == (0.5, 0.5, 0.0)
+    assert (both.low, both.high) == (-1.0, 1.0) and 0.15 < both.b_better < 0.35  # both picks the first: 1/4
+
+
+def test_cli_compare_with_other_labellings(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    import shutil
+
+    data = vmrd_folder(tmp_path / "vmrd")
+    from roigd.data.registry import open_dataset
+
+    dataset = open_dataset(data, "vmrd")
+    truth = [ground_truth_predictions(dataset.annotation(i), True) for i in range(len(dataset))]
+    write_predictions(tmp_path / "b.json", truth)
+    write_predictions(tmp_path / "a.json", truth[:1])
+    other = tmp_path / "other"  # the same scenes; the mug of scene 1 labelled with other grasps
+    shutil.copytree(data, other)
+    (other / "Grasps" / "00001.txt").write_text("0 0 10 0 10 5 0 5 1\n")
+    args = [str(tmp_path / "a.json"), str(tmp_path / "b.json"), "--data", str(data), "--format", "vmrd",
+            "--split", "test", "--resamples", "20"]
+    code, out, _ = compare(capsys, *args, "--labels", str(other), "--json")
+    assert code == 0
+    result = json.loads(out)
+    assert result["labellings"] == 2 and result["images"] == 2
+    assert result["metrics"]["grasp_accuracy"]["b"] == pytest.approx(0.75)  # 1 on --data, 1/2 on the other
+    code, out, _ = compare(capsys, *args, "--labels", str(other))
+    assert code == 0 and "2 images, the mean over 2 labellings, 20 draws" in out
+    moved = tmp_path / "moved"  # not the same scenes
+    shutil.copytree(data, moved)
+    xml = moved / "Annotations" / "00002.xml"
+    xml.write_text(xml.read_text().replace("cup", "can"))
+    code, out, err = compare(capsys, *args, "--labels", str(moved))
+    assert code == 2 and out == "" and len(err.strip().splitlines()) == 1
+    assert "moved" in err and "image 00002 has other objects" in err

@@ -112,3 +112,24 @@ def test_synth_caps_grasps_per_object(tmp_path, capsys):
     assert owners.size > 0 and np.bincount(owners).max() <= 2
     meta = json.loads((out / "meta.json").read_text())
     assert meta["labels"]["max_per_object"] == 2 and meta["labels"]["give_up_after"] == 18
+
+
+def test_another_draw_labels_the_same_scenes_from_other_candidates(small_set, tmp_path, capsys):
+    labels = labels_with(LabelConfig(), 100, 14)
+    relabel(small_set, tmp_path / "d0", labels, split="test", progress=False)
+    relabel(small_set, tmp_path / "d1", labels, split="test", progress=False, draw=1)
+    assert main(["synth-relabel", str(small_set), str(tmp_path / "d1-cli"), "--split", "test", "--label-tries", "100",
+                 "--label-max", "14", "--draw", "1", "--json"]) == 0
+    capsys.readouterr()
+    d0, d1 = _grasp_files(tmp_path / "d0"), _grasp_files(tmp_path / "d1")
+    assert d1 == _grasp_files(tmp_path / "d1-cli")
+    assert set(d0) == set(d1) and d0 != d1
+    one, other = VMRDDataset(tmp_path / "d0"), VMRDDataset(tmp_path / "d1")
+    for i in range(len(one)):
+        # Same objects and pixels; only the grasps differ.
+        assert [o.name for o in one[i].objects] == [o.name for o in other[i].objects]
+        np.testing.assert_array_equal(one[i].image, other[i].image)
+    assert json.loads((tmp_path / "d1" / "meta.json").read_text())["relabelled_from"]["draw"] == 1
+    assert main(["synth-relabel", str(small_set), str(tmp_path / "bad"), "--draw", "-1"]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("roigd:")]
+    assert len(err) == 1 and "--draw" in err[0]

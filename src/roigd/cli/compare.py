@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from roigd.cli.args import add_data_args
 from roigd.cli.output import emit_json, format_table, percent
-from roigd.errors import UsageError
+from roigd.errors import DataError, UsageError
+
+if TYPE_CHECKING:
+    from roigd.data.base import GraspDataset
 
 DEFAULT_RESAMPLES = 1000
 
@@ -25,11 +30,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("b", type=Path, metavar="B.json", help="predictions file B")
     add_data_args(parser)
     parser.add_argument("--split", help="compare on this split of the data set only (e.g. test)")
+    parser.add_argument("--labels", type=Path, action="append", default=[], metavar="DIR",
+                        help="another labelling of the same images, e.g. from `roigd synth-relabel --draw N` "
+                             "(repeat for more): the metrics are then the mean over every labelling, --data's "
+                             "included, and each bootstrap draw also draws the labellings with replacement, "
+                             "so the interval holds the labeller's luck too")
     parser.add_argument("--resamples", type=int, default=DEFAULT_RESAMPLES,
                         help=f"bootstrap draws (default {DEFAULT_RESAMPLES})")
     parser.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     parser.set_defaults(func=run)
+
+
+def check_same_images(first: GraspDataset, other: GraspDataset, split_ids: Sequence[str] | None,
+                      root: Path) -> None:
+    """Refuse a labelling (``--labels`` folder ``root``) whose images or objects are not ``first``'s."""
+    ids = list(split_ids) if split_ids is not None else list(first.ids)
+    if set(ids) - set(other.ids):
+        missing = sorted(set(ids) - set(other.ids))
+        raise DataError(root, f"has no image {missing[0]} (and {len(missing) - 1} more) of the compared images: "
+                              "not a labelling of the same images")
+    for image_id in ids:
+        one, two = first.load_annotation(image_id), other.load_annotation(image_id)
+        if [(o.name, tuple(o.box)) for o in one.objects] != [(o.name, tuple(o.box)) for o in two.objects]:
+            raise DataError(root, f"image {image_id} has other objects than in {first.root}: "
+                                  "not a labelling of the same images")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -42,18 +67,24 @@ def run(args: argparse.Namespace) -> int:
 
     if args.resamples < 1:
         raise UsageError(f"--resamples must be at least 1, got {args.resamples}")
-    dataset = open_dataset(args.data, args.format, split=None)
-    split_ids = dataset.split_ids(args.split) if args.split else None
-    judged = [judge(dataset, read_predictions(path), split_ids, source=path) for path in (args.a, args.b)]
+    datasets = [open_dataset(root, args.format, split=None) for root in [args.data, *args.labels]]
+    split_ids = datasets[0].split_ids(args.split) if args.split else None
+    for root, other in zip(args.labels, datasets[1:]):
+        check_same_images(datasets[0], other, split_ids, root)
+    predictions = {path: read_predictions(path) for path in (args.a, args.b)}
+    judged = [[judge(dataset, predictions[path], split_ids, source=path) for dataset in datasets]
+              for path in (args.a, args.b)]
     bar = tqdm(total=args.resamples, desc="bootstrap", unit="draw", file=sys.stderr, disable=None)
     result = paired_bootstrap(*judged, resamples=args.resamples, seed=args.seed, progress=bar.update)
     bar.close()
+    images = judged[0][0].images
     if args.json:
-        emit_json({"a": str(args.a), "b": str(args.b), "images": judged[0].images, "resamples": args.resamples,
-                   "metrics": {name: d.to_dict() for name, d in result.items()}})
+        emit_json({"a": str(args.a), "b": str(args.b), "images": images, "labellings": len(datasets),
+                   "resamples": args.resamples, "metrics": {name: d.to_dict() for name, d in result.items()}})
         return 0
     rows = [[name, d.a, d.b, d.difference, f"{d.low:+.4f} .. {d.high:+.4f}", percent(d.b_better)]
             for name, d in result.items()]
-    print(f"A = {args.a}, B = {args.b}, {judged[0].images} images, {args.resamples} draws")
+    labellings = f", the mean over {len(datasets)} labellings" if args.labels else ""
+    print(f"A = {args.a}, B = {args.b}, {images} images{labellings}, {args.resamples} draws")
     print(format_table(["metric", "A", "B", "B - A", "95% of draws", "draws with B ahead"], rows))
     return 0

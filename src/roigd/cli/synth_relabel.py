@@ -22,6 +22,10 @@ def register(subparsers) -> None:
     parser.add_argument("out", type=Path, metavar="OUT", help="output folder (new or empty)")
     parser.add_argument("--split", metavar="S", help="relabel only this split (e.g. test; default: all)")
     add_label_arguments(parser, DENSE_LABELS)
+    parser.add_argument("--draw", type=int, default=0, metavar="N",
+                        help="label from another random draw of candidates (N >= 1; default 0): the same scenes "
+                             "and settings, other grasps, to see how much a score owes to the labeller's luck "
+                             "(e.g. with --label-tries 100 --label-max 14, the sparse labels of `roigd synth`)")
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(func=run)
@@ -33,7 +37,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.src.is_dir():
         raise UsageError(f"{args.src} is not a folder")
     _, base = source_labels(args.src)
-    summary = relabel(args.src, args.out, labels_of(args, base), split=args.split, workers=args.workers)
+    summary = relabel(args.src, args.out, labels_of(args, base), split=args.split, workers=args.workers,
+                      draw=args.draw)
     if args.json:
         emit_json(summary.to_dict())
     else:

@@ -15,7 +15,7 @@ are exactly those of ``roigd score``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,32 +94,62 @@ class Difference:
                 "b_better": self.b_better}
 
 
-def paired_bootstrap(a: JudgedImages, b: JudgedImages, resamples: int = 1000, seed: int = 0,
+Judged = JudgedImages | Sequence[JudgedImages]
+"""One file judged against one labelling of the images, or against several labellings of the same
+images (one JudgedImages each, in the same order for A and B)."""
+
+
+def _labellings(judged: Judged) -> tuple[JudgedImages, ...]:
+    return (judged,) if isinstance(judged, JudgedImages) else tuple(judged)
+
+
+def _mean_metrics(per_labelling: Sequence[dict[str, float]], names: Sequence[str]) -> dict[str, float]:
+    return {name: float(np.mean([m[name] for m in per_labelling])) for name in names}
+
+
+def paired_bootstrap(a: Judged, b: Judged, resamples: int = 1000, seed: int = 0,
                      progress: Callable[[int], object] | None = None) -> dict[str, Difference]:
     """B against A on the same I images, each resample drawing I images with replacement.
+
+    ``a`` and ``b`` may each be several judgements of one file against L
+    labellings of the same images (e.g. the sparse labels of ``roigd synth``
+    and of ``roigd synth-relabel --draw N``): every metric is then the mean
+    over the labellings, and each resample also draws L labellings with
+    replacement (the same for A and B), so the interval holds the labeller's
+    luck as well as the choice of images. With one labelling the draws are
+    exactly those of a plain bootstrap.
 
     Returns metric name -> Difference for the metrics both files have (all of
     :data:`METRICS` when both score objects, else ``grasp_accuracy``; and
     :data:`AFFILIATION_METRICS` when both carry affiliation tallies).
     progress: called with 1 after each resample (a tqdm bar's ``update``).
-    Raises ValueError when the two were judged on different numbers of images.
+    Raises ValueError when the two were judged on different numbers of images
+    or labellings.
     """
-    if a.images != b.images:
-        raise ValueError(f"the two files were judged on {a.images} and {b.images} images")
+    a_all, b_all = _labellings(a), _labellings(b)
+    if not a_all or len(a_all) != len(b_all):
+        raise ValueError(f"A was judged against {len(a_all)} labellings and B against {len(b_all)}")
+    images = {j.images for j in a_all + b_all}
+    if len(images) != 1:
+        raise ValueError(f"the two files were judged on {sorted(images)} images")
     if resamples < 1:
         raise ValueError(f"resamples must be at least 1, got {resamples}")
-    names = METRICS if a.objects is not None and b.objects is not None else ("grasp_accuracy",)
-    if a.affiliation is not None and b.affiliation is not None:
+    n_images, n_labellings = images.pop(), len(a_all)
+    names = METRICS if all(j.objects is not None for j in a_all + b_all) else ("grasp_accuracy",)
+    if all(j.affiliation is not None for j in a_all + b_all):
         names += AFFILIATION_METRICS
-    ones = np.ones(a.images, dtype=np.int64)
-    base_a, base_b = resampled_metrics(a, ones), resampled_metrics(b, ones)
+    ones = np.ones(n_images, dtype=np.int64)
+    base_a = _mean_metrics([resampled_metrics(j, ones) for j in a_all], names)
+    base_b = _mean_metrics([resampled_metrics(j, ones) for j in b_all], names)
     rng = np.random.default_rng(seed)
     diffs = {name: [] for name in names}
     for _ in range(resamples):
-        counts = np.bincount(rng.integers(0, a.images, a.images), minlength=a.images)
-        ra, rb = resampled_metrics(a, counts), resampled_metrics(b, counts)
+        counts = np.bincount(rng.integers(0, n_images, n_images), minlength=n_images)
+        picks = rng.integers(0, n_labellings, n_labellings) if n_labellings > 1 else np.zeros(1, dtype=np.int64)
+        once = {k: (resampled_metrics(a_all[k], counts), resampled_metrics(b_all[k], counts))
+                for k in np.unique(picks)}
         for name in names:
-            diffs[name].append(rb[name] - ra[name])
+            diffs[name].append(float(np.mean([once[k][1][name] - once[k][0][name] for k in picks])))
         if progress is not None:
             progress(1)
     out = {}

@@ -17,8 +17,11 @@ README) gets the current candidate rules, with the settings given.
 
 Scene ``id`` draws its candidates from ``SeedSequence([seed, int(id), RELABEL_STREAM])``
 (``seed`` from the source's ``meta.json``), so the result does not depend on
-``workers``. The new folder's ``meta.json`` is the source's with ``labels``
-replaced and ``relabelled_from`` (the source folder and its labels) added;
+``workers``; ``draw`` N > 0 uses ``SeedSequence([seed, int(id), RELABEL_STREAM, N])``
+instead: the same scenes labelled with the same settings from other candidates,
+to measure how much a score owes to the labeller's own random draw. The new
+folder's ``meta.json`` is the source's with ``labels`` replaced and
+``relabelled_from`` (the source folder, its labels and the draw) added;
 its splits are the source's, restricted to ``split`` when one is given.
 """
 
@@ -89,9 +92,18 @@ def labels_with(base: LabelConfig, tries: int, max_per_object: int) -> LabelConf
                    max_per_object=max_per_object)
 
 
-def _relabel_one(client: int, src: Path, out: Path, dataset: VMRDDataset, i: int, seed: int,
+def label_stream(seed: int, image_id: str, draw: int = 0) -> np.random.SeedSequence:
+    """The seed sequence scene ``image_id`` draws its relabelling candidates from (module doc)."""
+    if draw < 0:
+        raise UsageError(f"the label draw must be 0 or more, got {draw}")
+    entropy = [int(seed), int(image_id), RELABEL_STREAM] + ([int(draw)] if draw else [])
+    return np.random.SeedSequence(entropy)
+
+
+def _relabel_one(client: int, src: Path, out: Path, dataset: VMRDDataset, i: int, seed: tuple[int, int],
                  labels: LabelConfig, texture_dir: Path) -> tuple[int, int]:
-    """Relabel and write scene ``i``; returns its grasp counts before and after."""
+    """Relabel and write scene ``i`` (``seed``: the source's seed and the draw); returns its grasp
+    counts before and after."""
     iid = dataset.ids[i]
     old_grasps, old_mask = dataset.annotation(i).grasps.shape[0], dataset.load_mask(iid)
     record = read_scene_record(src, iid)
@@ -107,7 +119,7 @@ def _relabel_one(client: int, src: Path, out: Path, dataset: VMRDDataset, i: int
         raise DataError(src / SCENES_DIR / f"{iid}.json",
                         f"the rebuilt scene differs from the written mask in {changed} pixels "
                         "(scene record edited, or written by another version?)")
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(iid), RELABEL_STREAM]))
+    rng = np.random.default_rng(label_stream(seed[0], iid, seed[1]))
     sample = scene_sample(iid, scene, rendering, visible, label_grasps(scene, rendering, visible, rng, labels))
     for folder, name in ((SCENES_DIR, f"{iid}.json"), (IMAGES_DIR, f"{iid}.jpg"), (DEPTH_DIR, f"{iid}.png"),
                          (MASKS_DIR, f"{iid}.png")):
@@ -121,7 +133,8 @@ def _relabel_one(client: int, src: Path, out: Path, dataset: VMRDDataset, i: int
 _STATE: dict = {}
 
 
-def _init_worker(src: str, out: str, split: str | None, seed: int, labels: LabelConfig, texture_dir: str) -> None:
+def _init_worker(src: str, out: str, split: str | None, seed: tuple[int, int], labels: LabelConfig,
+                 texture_dir: str) -> None:
     dataset = VMRDDataset(src)
     _STATE.update(client=connect(), src=Path(src), out=Path(out), seed=seed, labels=labels,
                   texture_dir=Path(texture_dir), dataset=dataset.split(split) if split else dataset)
@@ -140,8 +153,9 @@ def _close_worker() -> None:
 
 
 def relabel(src: str | Path, out: str | Path, labels: LabelConfig, split: str | None = None, workers: int = 1,
-            progress: bool = True) -> RelabelSummary:
-    """Write ``src``'s scenes (those of ``split``, or all) with new grasp labels into ``out``."""
+            progress: bool = True, draw: int = 0) -> RelabelSummary:
+    """Write ``src``'s scenes (those of ``split``, or all) with new grasp labels into ``out``
+    (``draw``: which candidates, see the module doc)."""
     import time
 
     from tqdm import tqdm
@@ -149,6 +163,8 @@ def relabel(src: str | Path, out: str | Path, labels: LabelConfig, split: str | 
     src, out = Path(src), Path(out)
     if workers < 1:
         raise UsageError(f"--workers must be at least 1, got {workers}")
+    if draw < 0:
+        raise UsageError(f"--draw must be 0 or more, got {draw}")
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise UsageError(f"output folder {out} is not a new or empty folder")
     if out.resolve() == src.resolve():
@@ -165,14 +181,15 @@ def relabel(src: str | Path, out: str | Path, labels: LabelConfig, split: str | 
     texture_dir = Path(tempfile.mkdtemp(prefix="roigd-relabel-"))
     bar = tqdm(total=len(dataset), unit="scene", desc="relabel", file=sys.stderr, disable=not progress)
     try:
-        initargs = (str(src), str(out), split, seed, labels, str(texture_dir))
+        initargs = (str(src), str(out), split, (seed, draw), labels, str(texture_dir))
         counts = run_tasks(len(dataset), workers, _init_worker, initargs, _run_one, _close_worker,
                            progress=bar.update)
     finally:
         bar.close()
         shutil.rmtree(texture_dir, ignore_errors=True)
     write_image_sets(out, splits)
-    new_meta = dict(meta, labels=asdict(labels), relabelled_from={"folder": str(src), "labels": asdict(before)})
+    new_meta = dict(meta, labels=asdict(labels), relabelled_from={"folder": str(src), "labels": asdict(before),
+                                                                          "draw": draw})
     write_meta(out, new_meta)
     return RelabelSummary(root=out, scenes=len(counts), grasps_before=sum(c[0] for c in counts),
                           grasps_after=sum(c[1] for c in counts), seconds=time.perf_counter() - start)
