@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -156,6 +157,32 @@ def test_the_cascade_gives_each_object_its_closest_reachable_grasp(make_config, 
     for det in out:  # only x < RAISED is raised: every object takes the grasp there
         assert det["boxes"].shape[0] > 0
         torch.testing.assert_close(det["grasps"][:, 0, 0], torch.full((det["boxes"].shape[0],), 10.0))
+
+
+def test_calibrates_replay_of_the_cascade_applies_the_check(make_config, scenes) -> None:
+    from types import SimpleNamespace
+
+    from roigd.train.cascade_threshold import _run_once, replay_cascade
+
+    images, _ = scenes
+    rgbd = _raised_left_strip(images)
+    model = build_model("cascade", 2, make_config(box_score_thresh=0.0, grasp_min_height=0.006)).eval()
+    outputs = _run_once(SimpleNamespace(model=model), [(image, {}) for image in rgbd], 0.0, progress=False)
+    scores = torch.cat([o.scores for o in outputs])
+    assert all(o.reachable is not None for o in outputs) and scores.numel() > 0
+    mattered = False
+    for threshold in (0.0, float(scores.median())):
+        model.config = model.config.replace(cascade_grasp_thresh=threshold)
+        for image, out in zip(rgbd, outputs):
+            with torch.no_grad():
+                direct = model([image])[0]
+            replayed = replay_cascade(out, threshold, model.config)
+            assert direct.keys() == replayed.keys()
+            for key in direct:
+                torch.testing.assert_close(direct[key], replayed[key])
+            unchecked = replay_cascade(dataclasses.replace(out, reachable=None), threshold, model.config)
+            mattered |= not torch.equal(unchecked["grasps"], replayed["grasps"])
+    assert mattered  # the check chose other grasps than the plain cascade on these scenes
 
 
 def test_fcgn_with_the_check_keeps_its_grasp_count(make_config, scenes) -> None:

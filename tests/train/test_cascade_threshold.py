@@ -78,12 +78,28 @@ def test_refusals(tmp_path, tiny_vmrd, capsys) -> None:
                  str(tmp_path / "out.pt")]) == 2
     assert "fcgn.pt: calibrate fits ROI-GD's grasp scores or the cascade's" in capsys.readouterr().err
     assert not (tmp_path / "out.pt").exists()
+
+
+def test_a_cascade_with_the_reach_check_is_calibrated_with_it(tmp_path, tiny_vmrd, capsys) -> None:
+    # The replay applies the check (tests/model/test_reach.py); the written checkpoint keeps it.
+    source = _save(tmp_path / "cascade.pt", "cascade", 0, 3)
     checked = tmp_path / "checked.pt"
     ckpt = load_checkpoint(source)
     save_checkpoint(checked, dataclasses.replace(ckpt, model_config={**ckpt.model_config, "grasp_min_height": 0.006}))
-    with pytest.raises(UsageError, match="replaying the cascade without the reach check"):
-        choose_cascade_threshold(checked, data, None, tmp_path / "out.pt", progress=False)
-    assert not (tmp_path / "out.pt").exists()
+    data = VMRDDataset(tiny_vmrd, split=None)
+    choice = choose_cascade_threshold(checked, data, None, tmp_path / "out.pt", grid=(0.1, 0.2), progress=False)
+    written = load_checkpoint(tmp_path / "out.pt").model_config
+    assert written["grasp_min_height"] == 0.006 and written["cascade_grasp_thresh"] == choice.threshold
+    assert choice.min_grasp_height == 0.006
+    assert main(["calibrate", "--checkpoint", str(source), "--data", str(tiny_vmrd), "--format", "vmrd",
+                 "--min-grasp-height", "0.008", str(tmp_path / "cli.pt"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["min_grasp_height"] == 0.008
+    assert load_checkpoint(tmp_path / "cli.pt").model_config["grasp_min_height"] == 0.008
+    roigd = _save(tmp_path / "roigd.pt", "roigd", 0, 3)
+    assert main(["calibrate", "--checkpoint", str(roigd), "--data", str(tiny_vmrd), "--format", "vmrd",
+                 "--min-grasp-height", "0.006", str(tmp_path / "no.pt")]) == 2
+    assert "--min-grasp-height is for a cascade" in capsys.readouterr().err
+    assert not (tmp_path / "no.pt").exists()
 
 
 def test_single_object_data_is_refused(tmp_path, shared_data) -> None:

@@ -32,6 +32,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="cascade only: the rule that gives objects their grasps, written with the threshold "
                              "(closest: the paper's, the one closest to the box centre; best-of-closest: the "
                              "best-scored of the grasp_top_k closest); default: the checkpoint's")
+    parser.add_argument("--min-grasp-height", type=float, metavar="M",
+                        help="cascade only: choose the threshold with the reach check on (grasps centred less "
+                             "than M metres above the table passed over, read from the depth images; e.g. "
+                             "0.006), and write the check into the checkpoint; default: the checkpoint's")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     parser.set_defaults(func=run)
 
@@ -49,8 +53,9 @@ def run(args: argparse.Namespace) -> int:
     checkpoint = load_checkpoint(args.checkpoint)
     if checkpoint.model_kind == "cascade":
         return _run_cascade(args, dataset, split_ids, checkpoint)
-    if args.grasp_rule is not None:
-        raise UsageError(f"--grasp-rule is for a cascade; {args.checkpoint} is a {checkpoint.model_kind} model")
+    for option, value in (("--grasp-rule", args.grasp_rule), ("--min-grasp-height", args.min_grasp_height)):
+        if value is not None:
+            raise UsageError(f"{option} is for a cascade; {args.checkpoint} is a {checkpoint.model_kind} model")
     result = calibrate_checkpoint(args.checkpoint, dataset, split_ids, args.out, progress=not args.json,
                                   checkpoint=checkpoint)
     if args.json:
@@ -71,12 +76,14 @@ def _run_cascade(args: argparse.Namespace, dataset, split_ids, checkpoint) -> in
     from roigd.train.cascade_threshold import choose_cascade_threshold
 
     choice = choose_cascade_threshold(args.checkpoint, dataset, split_ids, args.out, progress=not args.json,
-                                      checkpoint=checkpoint, rule=args.grasp_rule)
+                                      checkpoint=checkpoint, rule=args.grasp_rule,
+                                      min_grasp_height=args.min_grasp_height)
     if args.json:
         emit_json({"kind": "cascade", **asdict(choice), "out": str(args.out)})
         return 0
+    reach = "" if choice.min_grasp_height is None else f" with the reach check at {choice.min_grasp_height:g} m"
     print(f"{args.out}: cascade grasp threshold {choice.threshold:g} (was {choice.before:g}) for the "
-          f"{choice.rule} rule, chosen on "
+          f"{choice.rule} rule{reach}, chosen on "
           f"{len(dataset.ids) if split_ids is None else len(split_ids)} images by mAP with grasp")
     print(format_table(["threshold", "mAP with grasp", "found-object grasp accuracy"],
                        [[r.threshold, r.map_grasp, r.found_grasp_accuracy] for r in choice.rows]))

@@ -103,10 +103,24 @@ def reach_checked(output: dict[str, Tensor], image: Tensor, config: ModelConfig,
     return {**output, "grasps": grasps, "grasp_scores": scores}
 
 
+def reachable_mask(grasps: Tensor, image: Tensor, config: ModelConfig) -> Tensor | None:
+    """(M,) bool: which of an image's candidate grasps (M, 5) are reachable; None with the check off."""
+    if config.grasp_min_height is None:
+        return None
+    return reachable(grasps, surface_heights(depth_of(image)), float(config.grasp_min_height))
+
+
+def keep_reachable(grasps: Tensor, scores: Tensor, ok: Tensor | None) -> tuple[Tensor, Tensor]:
+    """Candidates (M, 5) and scores (M,) without the unreachable ones (``ok``, (M,) bool), or all of
+    them when none is reachable or ``ok`` is None (the check off)."""
+    if ok is None or not bool(ok.any()):
+        return grasps, scores
+    return grasps[ok], scores[ok]
+
+
 def reachable_candidates(grasps: Tensor, scores: Tensor, image: Tensor,
                          config: ModelConfig) -> tuple[Tensor, Tensor]:
     """An image's candidate grasps (M, 5) and scores (M,) without the unreachable ones (all if none is reachable)."""
-    if config.grasp_min_height is None or grasps.shape[0] == 0:
+    if grasps.shape[0] == 0:
         return grasps, scores
-    ok = reachable(grasps, surface_heights(depth_of(image)), float(config.grasp_min_height))
-    return (grasps[ok], scores[ok]) if bool(ok.any()) else (grasps, scores)
+    return keep_reachable(grasps, scores, reachable_mask(grasps, image, config))

@@ -7,7 +7,9 @@ the right threshold depends on the trained network: a little above the band
 no grasp survives and objects take far-away grasps of their neighbours. This
 runs the detector and FCGN once on held-out images, replays the cascade's
 rule for every threshold of a grid (exactly what the cascade would output
-with that threshold), scores each with mAP with grasp, and writes the
+with that threshold, the reach check included when the checkpoint sets
+``grasp_min_height``: a candidate's reachability does not depend on the
+threshold), scores each with mAP with grasp, and writes the
 checkpoint with the best threshold (ties: the one closest to the paper's).
 """
 
@@ -29,6 +31,7 @@ from roigd.evaluation.predictions import ImagePredictions
 from roigd.evaluation.scoring import score
 from roigd.model.cascade import attach_closest_grasps
 from roigd.model.config import ModelConfig
+from roigd.model.reach import keep_reachable, reachable_mask
 from roigd.train.checkpoint import Checkpoint, LoadedModel, load_checkpoint, model_from_checkpoint, save_checkpoint
 from roigd.train.evaluate import to_image_predictions
 
@@ -49,21 +52,25 @@ class ThresholdRow:
 @dataclass(frozen=True)
 class ThresholdChoice:
     """threshold: the chosen one; before: the checkpoint's own; rows: every threshold tried;
-    rule: the grasp rule it was chosen for (``ModelConfig.cascade_grasp_rule``)."""
+    rule: the grasp rule it was chosen for (``ModelConfig.cascade_grasp_rule``);
+    min_grasp_height: the reach check it was chosen with (metres; None: off)."""
 
     threshold: float
     before: float
     rows: list[ThresholdRow]
     rule: str
+    min_grasp_height: float | None = None
 
 
 @dataclass
 class _ImageOutputs:
-    """One image's detector output and FCGN candidates (scores above the grid's lowest, best first)."""
+    """One image's detector output and FCGN candidates (scores above the grid's lowest, best first);
+    ``reachable``: (M,) bool per candidate, None without the reach check."""
 
     detections: dict[str, torch.Tensor]
     grasps: torch.Tensor
     scores: torch.Tensor
+    reachable: torch.Tensor | None = None
 
 
 @torch.no_grad()
@@ -74,30 +81,33 @@ def _run_once(loaded: LoadedModel, dataset: GraspTorchDataset, lowest: float, pr
     for images, _ in tqdm(loader, desc="detecting", unit="img", file=sys.stderr, disable=not progress, leave=False):
         detections = model.detector(images)[0]
         found = model.grasper.all_grasps(images, score_thresh=lowest)[0]
-        out.append(_ImageOutputs(detections=detections, grasps=found.grasps, scores=found.scores))
+        out.append(_ImageOutputs(detections=detections, grasps=found.grasps, scores=found.scores,
+                                 reachable=reachable_mask(found.grasps, images[0], model.config)))
     return out
 
 
 def replay_cascade(outputs: _ImageOutputs, threshold: float, config: ModelConfig) -> dict[str, torch.Tensor]:
     """The cascade's eval output for one image at ``threshold`` (its forward's rule, ``config``'s)."""
     keep = outputs.scores > threshold
-    return attach_closest_grasps(outputs.detections, outputs.grasps[keep], outputs.scores[keep], config)
+    ok = None if outputs.reachable is None else outputs.reachable[keep]
+    grasps, scores = keep_reachable(outputs.grasps[keep], outputs.scores[keep], ok)
+    return attach_closest_grasps(outputs.detections, grasps, scores, config)
 
 
 def choose_cascade_threshold(source: str | Path, dataset: GraspDataset, split_ids: Sequence[str] | None,
                              target: str | Path, grid: Sequence[float] = DEFAULT_GRID,
                              progress: bool = True, checkpoint: Checkpoint | None = None,
-                             rule: str | None = None) -> ThresholdChoice:
+                             rule: str | None = None, min_grasp_height: float | None = None) -> ThresholdChoice:
     """Pick the cascade checkpoint ``source``'s grasp threshold on ``split_ids``, write ``target``.
 
     ``target`` is ``source`` with ``cascade_grasp_thresh`` set (and
     ``cascade_grasp_rule`` when ``rule`` is given: the threshold is chosen for
-    that rule; None keeps the checkpoint's); weights and everything else
-    unchanged. ``checkpoint``: ``source`` already loaded (read from ``source``
+    that rule; None keeps the checkpoint's; likewise ``grasp_min_height`` when
+    ``min_grasp_height`` is given: the threshold is chosen with that reach
+    check); weights and everything else unchanged. ``checkpoint``: ``source`` already loaded (read from ``source``
     when None). UsageError for a model other than the cascade, a data set
-    without objects, an unknown rule, a checkpoint with the reach check set
-    (``grasp_min_height``: the replay does not apply it), or an empty or
-    out-of-range grid.
+    without objects, an unknown rule, or an empty or out-of-range grid. With
+    the reach check set (``grasp_min_height``) the data set needs depth images.
     """
     checkpoint = load_checkpoint(source) if checkpoint is None else checkpoint
     if checkpoint.model_kind != "cascade":
@@ -109,13 +119,12 @@ def choose_cascade_threshold(source: str | Path, dataset: GraspDataset, split_id
     grid = sorted({float(t) for t in grid})
     if not grid or grid[0] < 0.0 or grid[-1] >= 1.0:
         raise UsageError(f"thresholds must lie in [0, 1), got {grid}")
-    loaded = model_from_checkpoint(checkpoint, source=source)
-    if loaded.config.grasp_min_height is not None:  # _run_once calls the two networks, not the cascade's forward
-        raise UsageError(f"{source}: the threshold is chosen by replaying the cascade without the reach check; "
-                         "this checkpoint has grasp_min_height set")
+    changes = None if min_grasp_height is None else {"grasp_min_height": min_grasp_height}
+    loaded = model_from_checkpoint(checkpoint, source=source, changes=changes)
     config = loaded.config if rule is None else loaded.config.replace(cascade_grasp_rule=rule)
     part = dataset if split_ids is None else dataset.subset(split_ids)
-    torch_set = GraspTorchDataset(part, loaded.label_map, loaded.config.input_mode, with_targets=False)
+    torch_set = GraspTorchDataset(part, loaded.label_map, loaded.config.input_mode, with_targets=False,
+                                  keep_depth=loaded.config.needs_depth)
     outputs = _run_once(loaded, torch_set, grid[0], progress)
     ids = [torch_set.image_id(i) for i in range(len(torch_set))]
     rows = []
@@ -131,4 +140,4 @@ def choose_cascade_threshold(source: str | Path, dataset: GraspDataset, split_id
     save_checkpoint(target, replace(checkpoint,
                                     model_config=config.replace(cascade_grasp_thresh=best.threshold).to_dict()))
     return ThresholdChoice(threshold=best.threshold, before=config.cascade_grasp_thresh, rows=rows,
-                           rule=config.cascade_grasp_rule)
+                           rule=config.cascade_grasp_rule, min_grasp_height=config.grasp_min_height)
