@@ -1,0 +1,71 @@
+"""How much top-1 grasp accuracy do a set's sparse labels leave to win? (`roigd.evaluation.ceiling`)
+
+Usage: python benchmarks/bench_label_ceiling.py --pool DIR-dense --data DIR [--labels DIR-draw1 ...]
+                                                [--split test] [--predictions NAME=PRED.json ...] [--json]
+
+``--data`` and each ``--labels`` are labellings of the same scenes (``roigd synth-relabel DIR
+DIR-drawK --label-tries 100 --label-max 14 --draw K`` for the sparse settings of ``roigd synth``);
+``--pool`` holds grasps known to be good on them (``roigd synth-relabel DIR DIR-dense``). For each
+labelling it prints the top-1 accuracy of a detector whose grasp is a random good one, of one that
+picks the good grasp the other labellings label most often, and of each predictions file (as
+``roigd score``'s ``grasp_accuracy``), then their means over the labellings. With ``--json`` one
+JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from roigd.cli.output import format_table
+from roigd.data.registry import open_dataset
+from roigd.evaluation.ceiling import label_ceiling
+from roigd.evaluation.predictions import read_predictions
+from roigd.evaluation.scoring import score
+
+
+def _named(text: str) -> tuple[str, Path]:
+    name, sep, path = text.partition("=")
+    if not sep or not name or not path:
+        raise argparse.ArgumentTypeError(f"expected NAME=PRED.json, got {text!r}")
+    return name, Path(path)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--pool", type=Path, required=True, help="the scenes with good grasps (dense labels)")
+    parser.add_argument("--data", type=Path, required=True, help="the scenes with their own labels")
+    parser.add_argument("--labels", type=Path, action="append", default=[], help="another labelling (repeat)")
+    parser.add_argument("--split", default="test", help="split to judge (default test)")
+    parser.add_argument("--predictions", type=_named, action="append", default=[], metavar="NAME=PRED.json",
+                        help="a predictions file to score on every labelling (repeat)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args()
+    roots = [args.data, *args.labels]
+    labellings = [open_dataset(root, "vmrd", split=None) for root in roots]
+    pool = open_dataset(args.pool, "vmrd", split=None)
+    ids = labellings[0].split_ids(args.split)
+    ceilings = label_ceiling(pool, labellings, ids)
+    files = {name: read_predictions(path) for name, path in args.predictions}
+    scored = {name: [score(d, preds, ids, source=path).grasp_accuracy for d in labellings]
+              for (name, path), preds in zip(args.predictions, files.values())}
+    rows = [{"labels": str(root), **c.to_dict(), **{name: acc[k] for name, acc in scored.items()}}
+            for k, (root, c) in enumerate(zip(roots, ceilings))]
+    means = {key: float(np.mean([r[key] for r in rows])) for key in ("random_valid", "best_valid", *scored)}
+    if args.json:
+        print(json.dumps({"pool": str(args.pool), "split": args.split, "labellings": rows, "mean": means}))
+        return 0
+    keys = ["random_valid", "best_valid", *scored]
+    table = [[r["labels"], r["images"], *(f"{100 * r[k]:.1f}" for k in keys)] for r in rows]
+    table.append(["mean", "", *(f"{100 * means[k]:.1f}" for k in keys)])
+    print(f"top-1 grasp accuracy in % against each labelling; good grasps from {args.pool}")
+    print(format_table(["labels", "images", "random good grasp", "best good grasp (left out)", *scored], table))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
