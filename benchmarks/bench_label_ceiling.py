@@ -50,9 +50,10 @@ def main() -> int:
     pool = open_dataset(args.pool, "vmrd", split=None)
     ids = labellings[0].split_ids(args.split)
     ceilings = label_ceiling(pool, labellings, ids)
-    files = {name: read_predictions(path) for name, path in args.predictions}
-    scored = {name: [score(d, preds, ids, source=path).grasp_accuracy for d in labellings]
-              for (name, path), preds in zip(args.predictions, files.values())}
+    scored = {}
+    for name, path in args.predictions:
+        preds = read_predictions(path)
+        scored[name] = [score(d, preds, ids, source=path).grasp_accuracy for d in labellings]
     rows = [{"labels": str(root), **c.to_dict(), **{name: acc[k] for name, acc in scored.items()}}
             for k, (root, c) in enumerate(zip(roots, ceilings))]
     means = {key: float(np.mean([r[key] for r in rows])) for key in ("random_valid", "best_valid", *scored)}

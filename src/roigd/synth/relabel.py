@@ -93,9 +93,8 @@ def labels_with(base: LabelConfig, tries: int, max_per_object: int) -> LabelConf
 
 
 def label_stream(seed: int, image_id: str, draw: int = 0) -> np.random.SeedSequence:
-    """The seed sequence scene ``image_id`` draws its relabelling candidates from (module doc)."""
-    if draw < 0:
-        raise UsageError(f"the label draw must be 0 or more, got {draw}")
+    """The seed sequence scene ``image_id`` draws its relabelling candidates from (module doc;
+    ``relabel`` refuses a negative ``draw``)."""
     entropy = [int(seed), int(image_id), RELABEL_STREAM] + ([int(draw)] if draw else [])
     return np.random.SeedSequence(entropy)
 
