@@ -105,6 +105,26 @@ def test_fine_tuning_refuses_what_does_not_fit(source_run, tiny_vmrd, tmp_path, 
     assert "no such checkpoint file" in capsys.readouterr().err
 
 
+def test_a_fine_tune_may_scale_its_anchors_with_the_input(source_run, tiny_vmrd, tmp_path, capsys):
+    init = source_run / "latest.pt"
+    sizes = load_checkpoint(init).model_config["rpn_anchor_sizes"]
+    scaled = ",".join(str(int(size * 1.5)) for size in sizes)
+    out = tmp_path / "scaled"
+    assert main(_finetune_args(tiny_vmrd, out, init, 1, "--rpn-anchor-sizes", scaled,
+                               "--grasp-anchor-size", "18")) == 0
+    config = load_checkpoint(out / "latest.pt").model_config
+    assert list(config["rpn_anchor_sizes"]) == [int(size * 1.5) for size in sizes]
+    assert config["grasp_anchor_size"] == 18.0
+    capsys.readouterr()
+    assert main(_finetune_args(tiny_vmrd, tmp_path / "fewer", init, 1, "--rpn-anchor-sizes", "48")) == 2
+    err = capsys.readouterr().err
+    assert f"has {len(sizes)} RPN anchor sizes, not 1" in err and str(init) in err
+    assert not (tmp_path / "fewer" / "latest.pt").exists()
+    with pytest.raises(SystemExit):
+        main(_finetune_args(tiny_vmrd, tmp_path / "text", init, 1, "--rpn-anchor-sizes", "48,-2"))
+    assert "anchor sizes must be > 0" in capsys.readouterr().err
+
+
 def test_several_data_folders_are_read_as_one(tmp_path):
     first = write_tiny_vmrd(tmp_path / "multi", n_train=3, n_test=1)
     second = write_tiny_vmrd(tmp_path / "single", n_train=2, n_test=1, single=True)

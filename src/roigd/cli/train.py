@@ -16,7 +16,19 @@ _TRAIN_FIELDS = {"steps": "steps", "epochs": "epochs", "batch_size": "batch_size
                  "val_max_images": "val_max_images", "checkpoint_every": "checkpoint_every",
                  "log_every": "log_every", "warmup_steps": "warmup_steps", "train_only": "train_only"}
 _MODEL_FIELDS = {"backbone": "backbone", "input_mode": "input_mode", "depth_encoding": "depth_encoding",
-                 "min_size": "min_size", "max_size": "max_size", "grasp_rank_weight": "grasp_rank_weight"}
+                 "min_size": "min_size", "max_size": "max_size", "grasp_rank_weight": "grasp_rank_weight",
+                 "rpn_anchor_sizes": "rpn_anchor_sizes", "grasp_anchor_size": "grasp_anchor_size"}
+
+
+def _anchor_sizes(text: str) -> tuple[int, ...]:
+    """``--rpn-anchor-sizes`` ``48,96,192,384`` -> ``(48, 96, 192, 384)``: positive whole pixels."""
+    try:
+        sizes = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not comma-separated whole pixels: {text!r}") from None
+    if any(size <= 0 for size in sizes):
+        raise argparse.ArgumentTypeError(f"anchor sizes must be > 0: {text!r}")
+    return sizes
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -61,6 +73,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="depth channel: standardised per image (default) or height above the table")
     parser.add_argument("--min-size", type=int, help="shorter input side in pixels")
     parser.add_argument("--max-size", type=int, help="longest input side in pixels")
+    parser.add_argument("--rpn-anchor-sizes", type=_anchor_sizes, metavar="PX,PX,...",
+                        help="the RPN's anchor sides in input pixels, e.g. 48,96,192,384 (as many as the "
+                             "checkpoint's with --init: the layers keep their shapes)")
+    parser.add_argument("--grasp-anchor-size", type=float, metavar="PX",
+                        help="side of the grasp head's square oriented anchors in input pixels (synth: 12)")
     parser.add_argument("--train-only", choices=TRAIN_ONLY,
                         help="train only this part (grasp-head: ROI-GD's or FCGN's grasp head; the rest keeps "
                              "its weights, e.g. when fine-tuning with --init)")

@@ -56,7 +56,12 @@ def init_spec_parts(path: Path, kind: str | None, model_changes: dict, train_dat
         unknown = sorted(set(LabelMap.from_dataset(train_data).names) - set(label_map.names))
         if unknown:
             raise UsageError(f"the data has classes that {path} does not know: {', '.join(unknown)}")
-    return kind, ModelConfig.from_dict(ckpt.model_config).replace(**model_changes), label_map
+    stored = ModelConfig.from_dict(ckpt.model_config)
+    sizes = model_changes.get("rpn_anchor_sizes", stored.rpn_anchor_sizes)
+    if len(sizes) != len(stored.rpn_anchor_sizes):
+        raise UsageError(f"{path} has {len(stored.rpn_anchor_sizes)} RPN anchor sizes, not {len(sizes)}: "
+                         "--rpn-anchor-sizes may change their values, not their number")
+    return kind, stored.replace(**model_changes), label_map
 
 
 def with_depth_filters(state: dict[str, torch.Tensor], model: nn.Module) -> dict[str, torch.Tensor]:
