@@ -1,11 +1,11 @@
 """The shipped ROI-GD against the shipped cascade on held-out synthetic sets, in one command.
 
 Usage: python benchmarks/bench_heldout.py [--data-dir data] [--sets test,test-v2,seed21,single,single-v2]
-                                           [--cascade models/cascade-synth.pt] [--resamples 1000]
+                                           [--roigd CKPT] [--cascade models/cascade-synth.pt] [--resamples 1000]
                                            [--min-grasp-height 0.006] [--dense] [--label-draws N] [--json]
 
 Makes each set that is not in ``--data-dir`` yet (``roigd synth``, the README's seeds: never used
-in training), runs ``roigd eval`` with the default model and with the cascade (``--cascade``; the
+in training), runs ``roigd eval`` with the default model (or ``--roigd``) and with the cascade (``--cascade``; the
 shipped ``models/cascade-synth.pt`` follows the paper's closest-grasp rule; predictions files beside
 the sets, in ``DATA_DIR/heldout-predictions/``, named by the checkpoint), and ``roigd compare``
 on each pair. Prints one table (mAP with grasp and the lead with its 95% bootstrap interval,
@@ -79,8 +79,10 @@ def _label_draws(root: Path, judged: Path, draws: int, dense: bool) -> list[Path
 
 
 def heldout(name: str, data_dir: Path, resamples: int, cascade: Path = CASCADE,
-            min_grasp_height: float | None = None, dense: bool = False, label_draws: int = 0) -> dict:
-    """Make set ``name`` if needed, evaluate the default model and ``cascade`` on it and compare them
+            min_grasp_height: float | None = None, dense: bool = False, label_draws: int = 0,
+            model: Path | None = None) -> dict:
+    """Make set ``name`` if needed, evaluate ``model`` (None: the default model) and ``cascade`` on it and
+    compare them
     (both with the reach check at ``min_grasp_height`` metres if given; with ``dense`` the predictions
     are judged against the set's dense labels, ``FOLDER-dense`` made by ``roigd synth-relabel`` if missing;
     with ``label_draws`` N against N more labellings too, see the module doc)."""
@@ -94,8 +96,10 @@ def heldout(name: str, data_dir: Path, resamples: int, cascade: Path = CASCADE,
     data = _data_args(root)
     reach = [] if min_grasp_height is None else ["--min-grasp-height", str(min_grasp_height)]
     tag = "" if min_grasp_height is None else f"-reach{min_grasp_height:g}"
-    roigd_preds, cascade_preds = out / f"roigd-{name}{tag}.json", out / f"{cascade.stem}-{name}{tag}.json"
-    roigd("eval", *data, *reach, "--predictions", str(roigd_preds), "--json")
+    mine = "roigd" if model is None else model.stem
+    roigd_preds, cascade_preds = out / f"{mine}-{name}{tag}.json", out / f"{cascade.stem}-{name}{tag}.json"
+    checkpoint = [] if model is None else ["--checkpoint", str(model)]
+    roigd("eval", *checkpoint, *data, *reach, "--predictions", str(roigd_preds), "--json")
     roigd("eval", "--checkpoint", str(cascade), *data, *reach, "--predictions", str(cascade_preds), "--json")
     judged = _relabelled(root, data_dir / f"{folder}-dense") if dense else root
     others = [arg for path in _label_draws(root, judged, label_draws, dense) for arg in ("--labels", str(path))]
@@ -116,6 +120,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data-dir", type=Path, default=REPO / "data", help="where the sets are (made if missing)")
     parser.add_argument("--sets", default=DEFAULT_SETS, help=f"comma-separated, of {', '.join(SETS)}")
+    parser.add_argument("--roigd", type=Path, metavar="CKPT",
+                        help="the ROI-GD checkpoint (default: the shipped default model; predictions are "
+                             "named by the file's stem, so give two checkpoints different names)")
     parser.add_argument("--cascade", type=Path, default=CASCADE, help="the cascade checkpoint to compare with")
     parser.add_argument("--resamples", type=int, default=1000, help="bootstrap draws of `roigd compare`")
     parser.add_argument("--min-grasp-height", type=float, metavar="M",
@@ -133,12 +140,16 @@ def main() -> int:
     unknown = [n for n in names if n not in SETS]
     if unknown or not names:
         parser.error(f"--sets: unknown {', '.join(unknown) or '(none given)'}; known: {', '.join(SETS)}")
-    if not args.cascade.is_file():
-        parser.error(f"--cascade: {args.cascade} is not a file")
+    for flag, path in (("--roigd", args.roigd), ("--cascade", args.cascade)):
+        if path is not None and not path.is_file():
+            parser.error(f"{flag}: {path} is not a file")
+    if (args.roigd.stem if args.roigd else "roigd") == args.cascade.stem:
+        parser.error(f"--roigd and --cascade have one name, {args.cascade.stem}: their predictions would share a file")
     results = [heldout(name, args.data_dir, args.resamples, args.cascade, args.min_grasp_height, args.dense,
-                       args.label_draws) for name in names]
+                       args.label_draws, args.roigd) for name in names]
     if args.json:
-        print(json.dumps({"roigd": "default model", "cascade": str(args.cascade),
+        print(json.dumps({"roigd": "default model" if args.roigd is None else str(args.roigd),
+                          "cascade": str(args.cascade),
                           "min_grasp_height": args.min_grasp_height, "dense": args.dense,
                           "label_draws": args.label_draws, "sets": results}))
         return 0
