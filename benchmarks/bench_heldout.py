@@ -11,7 +11,8 @@ the sets, in ``DATA_DIR/heldout-predictions/``, named by the checkpoint), and ``
 on each pair. Prints one table (mAP with grasp and the lead with its 95% bootstrap interval,
 found-object and top-1 grasp accuracy, and on masked sets the accuracy on objects whose box
 centre another object covers), or with ``--json`` one JSON object. About 15 minutes for the
-five sets on 2 CPU cores, most of it making the sets; a second run reuses them. With
+five sets on 2 CPU cores with the pair of 320 px, most of it making the sets (a second run reuses
+them); the pair of 480 px (shipped since session 17) takes about twice as long in ``roigd eval``. With
 ``--label-draws N`` each set is also labelled N more times with its own settings from other random
 candidates (``roigd synth-relabel --draw K`` into ``FOLDER-drawK``, or ``FOLDER-dense-drawK``; made
 once) and ``roigd compare --labels`` averages over all of them: the labeller's luck, like the
