@@ -79,6 +79,11 @@ def _label_draws(root: Path, judged: Path, draws: int, dense: bool) -> list[Path
             for k in range(1, draws + 1)]
 
 
+def _model_name(model: Path | None) -> str:
+    """The name ROI-GD's predictions files carry: ``roigd`` for the default model, else the file's stem."""
+    return "roigd" if model is None else model.stem
+
+
 def heldout(name: str, data_dir: Path, resamples: int, cascade: Path = CASCADE,
             min_grasp_height: float | None = None, dense: bool = False, label_draws: int = 0,
             model: Path | None = None) -> dict:
@@ -97,8 +102,8 @@ def heldout(name: str, data_dir: Path, resamples: int, cascade: Path = CASCADE,
     data = _data_args(root)
     reach = [] if min_grasp_height is None else ["--min-grasp-height", str(min_grasp_height)]
     tag = "" if min_grasp_height is None else f"-reach{min_grasp_height:g}"
-    mine = "roigd" if model is None else model.stem
-    roigd_preds, cascade_preds = out / f"{mine}-{name}{tag}.json", out / f"{cascade.stem}-{name}{tag}.json"
+    roigd_preds = out / f"{_model_name(model)}-{name}{tag}.json"
+    cascade_preds = out / f"{cascade.stem}-{name}{tag}.json"
     checkpoint = [] if model is None else ["--checkpoint", str(model)]
     roigd("eval", *checkpoint, *data, *reach, "--predictions", str(roigd_preds), "--json")
     roigd("eval", "--checkpoint", str(cascade), *data, *reach, "--predictions", str(cascade_preds), "--json")
@@ -144,7 +149,7 @@ def main() -> int:
     for flag, path in (("--roigd", args.roigd), ("--cascade", args.cascade)):
         if path is not None and not path.is_file():
             parser.error(f"{flag}: {path} is not a file")
-    if (args.roigd.stem if args.roigd else "roigd") == args.cascade.stem:
+    if _model_name(args.roigd) == args.cascade.stem:
         parser.error(f"--roigd and --cascade have one name, {args.cascade.stem}: their predictions would share a file")
     results = [heldout(name, args.data_dir, args.resamples, args.cascade, args.min_grasp_height, args.dense,
                        args.label_draws, args.roigd) for name in names]
