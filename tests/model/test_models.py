@@ -170,6 +170,9 @@ def test_config_round_trip_and_validation() -> None:
         ModelConfig(backbone="vgg16")
     with pytest.raises(UsageError, match="unknown field"):
         ModelConfig.from_dict({"colour": 1})
+    for bad in ({"rpn_anchor_sizes": (32, 0)}, {"rpn_anchor_sizes": (-16,)}, {"rpn_aspect_ratios": (0.5, 0.0)}):
+        with pytest.raises(UsageError, match="must be > 0"):
+            ModelConfig(**bad)
 
 
 def test_weights_file_is_loaded(tmp_path, make_config) -> None:

@@ -14,6 +14,7 @@ from roigd.errors import DataError, UsageError
 
 if TYPE_CHECKING:
     from roigd.data.base import GraspDataset
+    from roigd.records import Annotation
 
 DEFAULT_RESAMPLES = 1000
 
@@ -42,19 +43,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def check_same_images(first: GraspDataset, other: GraspDataset, split_ids: Sequence[str] | None,
-                      root: Path) -> None:
-    """Refuse a labelling (``--labels`` folder ``root``) whose images or objects are not ``first``'s."""
-    ids = list(split_ids) if split_ids is not None else list(first.ids)
+def other_labelling(first: GraspDataset, first_annotations: Sequence[Annotation], other: GraspDataset,
+                    ids: Sequence[str], root: Path) -> list[Annotation]:
+    """``other``'s annotations of the compared images ``ids`` (``first_annotations`` are ``first``'s);
+    DataError when a labelling (``--labels`` folder ``root``) has other images or objects than ``first``."""
+    from roigd.evaluation.scoring import read_annotations
+
     if set(ids) - set(other.ids):
         missing = sorted(set(ids) - set(other.ids))
         raise DataError(root, f"has no image {missing[0]} (and {len(missing) - 1} more) of the compared images: "
                               "not a labelling of the same images")
-    for image_id in ids:
-        one, two = first.load_annotation(image_id), other.load_annotation(image_id)
+    annotations = read_annotations(other, ids)
+    for image_id, one, two in zip(ids, first_annotations, annotations):
         if [(o.name, tuple(o.box)) for o in one.objects] != [(o.name, tuple(o.box)) for o in two.objects]:
             raise DataError(root, f"image {image_id} has other objects than in {first.root}: "
                                   "not a labelling of the same images")
+    return annotations
 
 
 def run(args: argparse.Namespace) -> int:
@@ -63,17 +67,19 @@ def run(args: argparse.Namespace) -> int:
     from roigd.data.registry import open_dataset
     from roigd.evaluation.bootstrap import paired_bootstrap
     from roigd.evaluation.predictions import read_predictions
-    from roigd.evaluation.scoring import judge
+    from roigd.evaluation.scoring import judge, read_annotations
 
     if args.resamples < 1:
         raise UsageError(f"--resamples must be at least 1, got {args.resamples}")
     datasets = [open_dataset(root, args.format, split=None) for root in [args.data, *args.labels]]
     split_ids = datasets[0].split_ids(args.split) if args.split else None
-    for root, other in zip(args.labels, datasets[1:]):
-        check_same_images(datasets[0], other, split_ids, root)
+    ids = list(datasets[0].ids if split_ids is None else split_ids)
+    annotations = [read_annotations(datasets[0], ids)]  # each labelling read once, for both files
+    annotations += [other_labelling(datasets[0], annotations[0], other, ids, root)
+                    for root, other in zip(args.labels, datasets[1:])]
     predictions = {path: read_predictions(path) for path in (args.a, args.b)}
-    judged = [[judge(dataset, predictions[path], split_ids, source=path) for dataset in datasets]
-              for path in (args.a, args.b)]
+    judged = [[judge(dataset, predictions[path], split_ids, source=path, annotations=notes)
+               for dataset, notes in zip(datasets, annotations)] for path in (args.a, args.b)]
     bar = tqdm(total=args.resamples, desc="bootstrap", unit="draw", file=sys.stderr, disable=None)
     result = paired_bootstrap(*judged, resamples=args.resamples, seed=args.seed, progress=bar.update)
     bar.close()

@@ -262,19 +262,31 @@ def _affiliation_tallies(dataset: GraspDataset, annotations: Sequence[Annotation
     return image_tallies(dataset, annotations, ids, found_objects(annotations, ids, predictions))
 
 
+def read_annotations(dataset: GraspDataset, ids: Sequence[str], progress: bool = False) -> list[Annotation]:
+    """The annotations of images ``ids`` of ``dataset``, in that order (DataError for an id it does not
+    hold); progress: a tqdm bar on stderr (shown only on a terminal)."""
+    positions = [dataset.position(image_id) for image_id in ids]
+    bar = tqdm(positions, desc="reading annotations", unit="img", file=sys.stderr,
+               disable=None if progress else True)
+    return [dataset.annotation(pos) for pos in bar]
+
+
 def _scored_images(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
                    split_ids: Sequence[str] | None, source: str | Path | None,
-                   progress: bool) -> tuple[list[str], list[Annotation]]:
-    """The ids to score and their annotations, after the checks of :func:`score`."""
+                   progress: bool, annotations: Sequence[Annotation] | None = None
+                   ) -> tuple[list[str], list[Annotation]]:
+    """The ids to score and their annotations (``annotations`` when the caller has read them with
+    :func:`read_annotations`), after the checks of :func:`score`."""
     check_prediction_ids(dataset, predictions, source)
     ids = list(dataset.ids if split_ids is None else split_ids)
     repeated = [image_id for image_id, n in Counter(ids).items() if n > 1]
     if repeated:
         raise DataError(dataset.root, f"image {repeated[0]!r} is listed twice in the images to score")
-    positions = [dataset.position(image_id) for image_id in ids]
-    bar = tqdm(positions, desc="reading annotations", unit="img", file=sys.stderr,
-               disable=None if progress else True)
-    return ids, [dataset.annotation(pos) for pos in bar]
+    if annotations is None:
+        return ids, read_annotations(dataset, ids, progress)
+    if len(annotations) != len(ids):
+        raise ValueError(f"{len(annotations)} annotations given for {len(ids)} images to score")
+    return ids, list(annotations)
 
 
 def score(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
@@ -303,10 +315,14 @@ def score(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
 
 def judge(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
           split_ids: Sequence[str] | None = None, *, source: str | Path | None = None,
-          progress: bool = False) -> JudgedImages:
+          progress: bool = False, annotations: Sequence[Annotation] | None = None) -> JudgedImages:
     """Every detection and every image's top-1 grasp of ``predictions`` judged once, for
-    :func:`roigd.evaluation.bootstrap.paired_bootstrap` (same checks and rules as :func:`score`)."""
-    ids, annotations = _scored_images(dataset, predictions, split_ids, source, progress)
+    :func:`roigd.evaluation.bootstrap.paired_bootstrap` (same checks and rules as :func:`score`).
+
+    annotations: the scored images' annotations in order, when the caller has read them (one
+    :func:`read_annotations` for several predictions files judged on one data set); None: read here.
+    """
+    ids, annotations = _scored_images(dataset, predictions, split_ids, source, progress, annotations)
     per_image = _top1(annotations, ids, predictions)
     top1 = np.array([float(per_image[i]) if i in per_image else np.nan for i in ids])
     if not has_label_or_box(predictions):

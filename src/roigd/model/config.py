@@ -217,6 +217,9 @@ class ModelConfig:
             raise UsageError("model config: grasp_anchor_size and grasp_target_std must be > 0")
         if not self.rpn_anchor_sizes or not self.rpn_aspect_ratios:
             raise UsageError("model config: rpn_anchor_sizes and rpn_aspect_ratios must not be empty")
+        if any(not float(v) > 0 for v in (*self.rpn_anchor_sizes, *self.rpn_aspect_ratios)):
+            raise UsageError(f"model config: rpn_anchor_sizes and rpn_aspect_ratios must be > 0, got "
+                             f"{tuple(self.rpn_anchor_sizes)} and {tuple(self.rpn_aspect_ratios)}")
         if self.grasp_positive_iou is not None and not 0.0 < float(self.grasp_positive_iou) <= 1.0:
             raise UsageError("model config: grasp_positive_iou must be in (0, 1] or None, "
                              f"got {self.grasp_positive_iou}")
