@@ -111,6 +111,32 @@ def test_kept_roi_grasps_equal_those_of_a_run_on_all_rois(make_config, scenes) -
         assert torch.isclose(all_grasps, g, atol=1e-4).all(dim=1).any()
 
 
+@pytest.mark.parametrize("kind", MODEL_KINDS)
+def test_channels_last_weights_give_the_default_layouts_results(kind: str, make_config, scenes) -> None:
+    images, targets = scenes
+    config = make_config(box_score_thresh=0.0, cascade_grasp_thresh=0.0)
+    fast = build_model(kind, 2, config)
+    convs = [m.weight for m in fast.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert convs and all(w.is_contiguous(memory_format=torch.channels_last) for w in convs)
+    plain = build_model(kind, 2, config).to(memory_format=torch.contiguous_format)
+    plain.load_state_dict(fast.state_dict())
+    assert not all(w.is_contiguous(memory_format=torch.channels_last)
+                   for w in (m.weight for m in plain.modules() if isinstance(m, torch.nn.Conv2d)))
+    for a, b in zip(_eval(fast, images), _eval(plain, images)):
+        assert a["boxes"].shape == b["boxes"].shape and a["grasps"].shape == b["grasps"].shape
+        for key in ("boxes", "scores", "grasps", "grasp_scores"):
+            assert torch.allclose(a[key], b[key], atol=1e-3), key
+    losses = [_losses(model, images, targets) for model in (fast, plain)]
+    assert losses[0].keys() == losses[1].keys()
+    assert all(math.isclose(losses[0][k], losses[1][k], rel_tol=1e-4, abs_tol=1e-5) for k in losses[0])
+
+
+def _losses(model, images, targets) -> dict[str, float]:
+    model.train()
+    torch.manual_seed(0)
+    return {k: float(v.detach()) for k, v in model(images, targets).items()}
+
+
 @pytest.mark.parametrize("kind", ["roigd", "cascade"])
 def test_no_detection_gives_empty_grasps(kind: str, make_config, scenes) -> None:
     images, _ = scenes
