@@ -8,8 +8,12 @@ DIR-drawK --label-tries 100 --label-max 14 --draw K`` for the sparse settings of
 ``--pool`` holds grasps known to be good on them (``roigd synth-relabel DIR DIR-dense``). For each
 labelling it prints the top-1 accuracy of a detector whose grasp is a random good one, of one that
 picks the good grasp the other labellings label most often, and of each predictions file (as
-``roigd score``'s ``grasp_accuracy``), then their means over the labellings. With ``--json`` one
-JSON object.
+``roigd score``'s ``grasp_accuracy``), then their means over the labellings. With ``--map-grasp``
+(scenes of several objects) it prints instead, per labelling, the mAP with grasp of a detector that finds
+every object exactly and gives each a random good grasp of its own (``--draws`` draws), ranked at random
+and by an oracle (``roigd.evaluation.ceiling.map_grasp_ceiling``), beside each predictions file's mAP
+with grasp, its found-object grasp accuracy, and its mAP with grasp when each found object's grasp is a
+random good one instead (``with_good_grasps``: what its grasps cost). With ``--json`` one JSON object.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ import numpy as np
 
 from roigd.cli.output import format_table
 from roigd.data.registry import open_dataset
-from roigd.evaluation.ceiling import label_ceiling
+from roigd.evaluation.ceiling import label_ceiling, map_grasp_ceiling, with_good_grasps
 from roigd.evaluation.predictions import read_predictions
 from roigd.evaluation.scoring import score
 
@@ -43,12 +47,16 @@ def main() -> int:
     parser.add_argument("--split", default="test", help="split to judge (default test)")
     parser.add_argument("--predictions", type=_named, action="append", default=[], metavar="NAME=PRED.json",
                         help="a predictions file to score on every labelling (repeat)")
+    parser.add_argument("--map-grasp", action="store_true", help="bound mAP with grasp (several objects a scene)")
+    parser.add_argument("--draws", type=int, default=5, help="random draws of the good grasps (--map-grasp)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
     roots = [args.data, *args.labels]
     labellings = [open_dataset(root, "vmrd", split=None) for root in roots]
     pool = open_dataset(args.pool, "vmrd", split=None)
     ids = labellings[0].split_ids(args.split)
+    if args.map_grasp:
+        return _map_grasp(args, roots, labellings, pool, ids)
     ceilings = label_ceiling(pool, labellings, ids)
     scored = {}
     for name, path in args.predictions:
@@ -65,6 +73,41 @@ def main() -> int:
     table.append(["mean", "", *(f"{100 * means[k]:.1f}" for k in keys)])
     print(f"top-1 grasp accuracy in % against each labelling; good grasps from {args.pool}")
     print(format_table(["labels", "images", "random good grasp", "best good grasp (left out)", *scored], table))
+    return 0
+
+
+def _map_grasp(args: argparse.Namespace, roots: list[Path], labellings: list, pool, ids: list[str]) -> int:
+    """The ``--map-grasp`` report (module doc)."""
+    preds = {name: read_predictions(path) for name, path in args.predictions}
+    rows = []
+    for root, labelling in zip(roots, labellings):
+        row = {"labels": str(root), **map_grasp_ceiling(pool, labelling, ids, draws=args.draws).to_dict()}
+        for name, p in preds.items():
+            result = score(labelling, p, ids, source=dict(args.predictions)[name])
+            row[name] = {"map_grasp": result.map_grasp, "found_grasp_accuracy": result.found_grasp_accuracy,
+                         "map_grasp_good_grasps": with_good_grasps(p, pool, labelling, ids, draws=args.draws)}
+        rows.append(row)
+    keys = ("accepted", "random_ranked", "oracle_ranked")
+    means = {key: float(np.mean([r[key] for r in rows])) for key in keys}
+    for name in preds:
+        means[name] = {k: float(np.mean([r[name][k] for r in rows]))
+                       for k in ("map_grasp", "found_grasp_accuracy", "map_grasp_good_grasps")}
+    if args.json:
+        print(json.dumps({"pool": str(args.pool), "split": args.split, "labellings": rows, "mean": means}))
+        return 0
+
+    def cells(r: dict) -> list[str]:
+        out = [f"{100 * r[k]:.1f}" for k in keys]
+        return out + [f"{100 * r[n]['map_grasp']:.1f} ({100 * r[n]['found_grasp_accuracy']:.1f}%), "
+                      f"{100 * r[n]['map_grasp_good_grasps']:.1f}" for n in preds]
+
+    table = [[r["labels"], r["objects"], *cells(r)] for r in rows]
+    table.append(["mean", "", *cells(means)])
+    print(f"against each labelling, %; a perfect detector with random good grasps from {args.pool} "
+          f"({args.draws} draws); predictions: mAP with grasp (found-object grasp accuracy), "
+          "then with random good grasps on the objects they find")
+    print(format_table(["labels", "objects", "good grasp accepted", "mAP-g, random ranking", "mAP-g, oracle ranking",
+                        *preds], table))
     return 0
 
 

@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from roigd.errors import UsageError
-from roigd.evaluation.ceiling import label_ceiling
+from roigd.errors import DataError, UsageError
+from roigd.evaluation.ceiling import label_ceiling, map_grasp_ceiling, with_good_grasps
+from roigd.evaluation.predictions import Detection, ImagePredictions
+from roigd.evaluation.scoring import score
 from roigd.records import Annotation, GraspObject
 from tests.evaluation.test_scoring import MemoryDataset
 
@@ -40,3 +42,63 @@ def test_random_and_best_valid_grasps_against_each_labelling() -> None:
     assert alone.to_dict() == {"images": 1, "random_valid": 0.5, "best_valid": alone.best_valid}
     with pytest.raises(UsageError):
         label_ceiling(pool, [], ["a"])
+
+
+def _scene(image_id: str, names: tuple[str, ...], grasps: list[list[float]], owners: list[int]) -> Annotation:
+    """One image with objects ``names`` side by side (100 px apart) and the given grasps."""
+    objects = tuple(GraspObject(index=k + 1, name=n, box=np.array([100.0 * k, 0.0, 100.0 * k + 80.0, 100.0]))
+                    for k, n in enumerate(names))
+    return Annotation(image_id=image_id, size=(100, 100 * len(names)), objects=objects,
+                      grasps=np.array(grasps, dtype=np.float64).reshape(-1, 5), grasp_owner=owners)
+
+
+def test_map_ceiling_judges_each_object_by_a_good_grasp_of_its_own() -> None:
+    # The mug's one good grasp lies where its labels are not; the box's is labelled.
+    pool = MemoryDataset([_scene("a", ("mug", "box"), [PLACES[0], PLACES[2]], [0, 1])])
+    labels = MemoryDataset([_scene("a", ("mug", "box"), [PLACES[1], PLACES[2]], [0, 1])])
+    c = map_grasp_ceiling(pool, labels, ["a"], draws=2)
+    assert (c.images, c.objects, c.draws) == (1, 2, 2)
+    assert c.accepted == 0.5 and c.random_ranked == 0.5 and c.oracle_ranked == 0.5  # AP 0 (mug), 1 (box)
+    # A good grasp of another object is not the mug's: with none of its own it has no grasp.
+    pool = MemoryDataset([_scene("a", ("mug", "box"), [PLACES[1]], [1])])
+    assert map_grasp_ceiling(pool, labels, ["a"], draws=1).accepted == 0.0
+
+
+def test_map_ceiling_rankings_random_and_oracle() -> None:
+    # Two images of one mug each: image a's good grasp is labelled, image b's not.
+    pool = MemoryDataset([_scene("a", ("mug",), [PLACES[0]], [0]), _scene("b", ("mug",), [PLACES[0]], [0])])
+    labels = MemoryDataset([_scene("a", ("mug",), [PLACES[0]], [0]), _scene("b", ("mug",), [PLACES[1]], [0])])
+    c = map_grasp_ceiling(pool, labels, ["a", "b"], draws=40, seed=3)
+    assert c.accepted == 0.5
+    assert c.oracle_ranked == pytest.approx(0.5)  # the right grasp first: precision 1 up to recall 0.5
+    # Ranked at random the wrong one comes first in about half the draws: AP 0.25 there, 0.5 otherwise.
+    assert 0.25 < c.random_ranked < 0.5
+    assert map_grasp_ceiling(pool, labels, ["a", "b"], draws=40, seed=3) == c  # deterministic given the seed
+
+
+def test_map_ceiling_refuses_other_scenes_and_no_draws() -> None:
+    pool = MemoryDataset([_scene("a", ("box",), [PLACES[0]], [0])])
+    labels = MemoryDataset([_scene("a", ("mug",), [PLACES[0]], [0])])
+    with pytest.raises(DataError, match="image a: the pool's objects"):
+        map_grasp_ceiling(pool, labels, ["a"])
+    with pytest.raises(UsageError, match="draws >= 1"):
+        map_grasp_ceiling(labels, labels, ["a"], draws=0)
+
+
+def test_with_good_grasps_swaps_only_the_grasps_of_found_objects() -> None:
+    pool = MemoryDataset([_scene("a", ("mug", "box"), [PLACES[1], PLACES[2]], [0, 1])])
+    labels = MemoryDataset([_scene("a", ("mug", "box"), [PLACES[1], PLACES[2]], [0, 1])])
+    wrong = np.array([PLACES[3]])  # labelled for neither object
+    preds = {"a": ImagePredictions("a", [
+        Detection(label="mug", score=0.9, box=np.array([0.0, 0.0, 80.0, 100.0]), grasps=wrong, grasp_scores=[0.5]),
+        Detection(label="mug", score=0.8, box=np.array([100.0, 0.0, 180.0, 100.0]), grasps=wrong,
+                  grasp_scores=[0.5]),  # on the box: a false positive of class mug, not an object found
+        Detection(label="box", score=0.7, box=np.array([300.0, 0.0, 380.0, 100.0]), grasps=wrong,
+                  grasp_scores=[0.5]),  # on nothing
+    ])}
+    assert score(labels, preds).map_grasp == 0.0
+    # The mug's detection gets the mug's good grasp: AP with grasp 1 for the mug (its false positive
+    # comes after it), 0 for the box, which no detection finds; the other two keep their grasps.
+    assert with_good_grasps(preds, pool, labels, ["a"], draws=2) == pytest.approx((1.0 + 0.0) / 2)
+    with pytest.raises(UsageError, match="draws >= 1"):
+        with_good_grasps(preds, pool, labels, ["a"], draws=0)

@@ -20,18 +20,35 @@ Both per labelling, over the images that labelling judges (those with at least
 one label; an image whose pool is empty counts as wrong), as ``grasp_accuracy``
 of ``roigd score`` judges a predictions file: the top-1 grasp against all the
 image's labels.
+
+In scenes of several objects the same question bounds mAP with grasp
+(:func:`map_grasp_ceiling`): a detector that finds every object exactly (its
+labelled box and class) and gives each one a random good grasp of its own
+(from the pool's grasps of that object), scored as ``roigd score`` scores a
+predictions file. Its detection scores are either uninformed (random: the
+detector cannot tell which of its grasps the labels accept, and then AP with
+grasp is about the square of the accepted share, since the rejected grasps stay
+in the ranking as false positives) or an oracle's (the accepted grasps first:
+AP with grasp is then the accepted share itself). :func:`with_good_grasps` splits a
+real detector's loss the same way: its own detections and scores, each found
+object's grasps replaced by a random good grasp of that object.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from roigd.data.base import GraspDataset
-from roigd.errors import UsageError
+from roigd.errors import DataError, UsageError
 from roigd.evaluation.metrics import grouped_rectangle_metric
+from roigd.evaluation.predictions import Detection, ImagePredictions
+from roigd.evaluation.scoring import read_annotations, score
+from roigd.geometry import box_iou
+from roigd.records import Annotation
 
 
 @dataclass(frozen=True)
@@ -88,3 +105,117 @@ def label_ceiling(pool: GraspDataset, labellings: Sequence[GraspDataset],
                              random_valid=float(np.mean(random_valid[k])) if random_valid[k] else float("nan"),
                              best_valid=float(np.mean(best_valid[k])) if best_valid[k] else float("nan"))
             for k in range(n)]
+
+
+@dataclass(frozen=True)
+class MapCeiling:
+    """mAP with grasp (fractions in [0, 1]) of a perfect detector with random good grasps, one labelling.
+
+    images: images scored; objects: objects with labels (those mAP with grasp counts);
+    accepted: share of those objects whose drawn good grasp the labels accept (the
+    detector's ``found_grasp_accuracy``); random_ranked: mAP with grasp with random
+    detection scores; oracle_ranked: the same grasps, accepted ones ranked first.
+    Each a mean over ``draws`` random draws of the grasps (and the scores).
+    """
+
+    images: int
+    objects: int
+    draws: int
+    accepted: float
+    random_ranked: float
+    oracle_ranked: float
+
+    def to_dict(self) -> dict:
+        return {"images": self.images, "objects": self.objects, "draws": self.draws, "accepted": self.accepted,
+                "random_ranked": self.random_ranked, "oracle_ranked": self.oracle_ranked}
+
+
+def _same_objects(pool: Annotation, labels: Annotation, where: str | Path) -> None:
+    """DataError (naming ``where``, the pool) unless its image holds the labelling's objects, in order."""
+    if pool.class_names != labels.class_names:
+        raise DataError(where, f"image {labels.image_id}: the pool's objects {pool.class_names} are not "
+                               f"the labelling's {labels.class_names}; both must label the same scenes")
+
+
+def _perfect_detections(pool: Annotation, labels: Annotation, rng: np.random.Generator,
+                        oracle: bool) -> ImagePredictions:
+    """Every object of ``labels`` found at its box, with a random good grasp of its own from ``pool``."""
+    dets = []
+    for k, (obj, box) in enumerate(zip(labels.objects, labels.boxes)):
+        own = pool.grasps[pool.grasp_owner == k]
+        grasp = own[rng.integers(len(own))][None] if len(own) else np.zeros((0, 5))
+        rank = float(rng.random())
+        if oracle:
+            rank += float(_accepted(grasp, labels.grasps[labels.grasp_owner == k]).any())
+        dets.append(Detection(label=obj.name, score=rank, box=box, grasps=grasp,
+                              grasp_scores=np.ones(len(grasp))))
+    return ImagePredictions(labels.image_id, dets)
+
+
+def _good_grasps_on(pred: ImagePredictions, pool: Annotation, labels: Annotation,
+                    rng: np.random.Generator) -> ImagePredictions:
+    """``pred`` with each detection on an object (same class, box IoU > 0.5, the best; the first of equals,
+    as mAP's matching takes it) given one random good grasp of that object from ``pool`` instead of its own."""
+    names = np.array(labels.class_names)
+    dets = []
+    for d in pred.detections:
+        grasps, grasp_scores = d.grasps, d.grasp_scores
+        if d.box is not None and len(names):
+            iou = np.where(names == d.label, box_iou(d.box[None], labels.boxes)[0], 0.0)
+            k = int(np.argmax(iou))
+            own = pool.grasps[pool.grasp_owner == k]
+            if iou[k] > 0.5 and len(own):
+                grasps, grasp_scores = own[rng.integers(len(own))][None], np.ones(1)
+        dets.append(Detection(label=d.label, score=d.score, box=d.box, grasps=grasps, grasp_scores=grasp_scores))
+    return ImagePredictions(pred.image_id, dets)
+
+
+def with_good_grasps(predictions: Mapping[str, ImagePredictions], pool: GraspDataset, labelling: GraspDataset,
+                     image_ids: Sequence[str], draws: int = 5, seed: int = 0) -> float:
+    """mAP with grasp of ``predictions`` on ``labelling`` when every detection that finds an object has a
+    random good grasp of that object (from ``pool``, the same scenes) instead of its own; mean over ``draws``.
+
+    The gap to the predictions' own mAP with grasp is what their grasps cost, the gap to
+    :attr:`MapCeiling.random_ranked` what their detections cost. Deterministic given ``seed``.
+    """
+    if draws < 1:
+        raise UsageError(f"with_good_grasps needs draws >= 1, got {draws}")
+    ids = list(image_ids)
+    annotations = read_annotations(labelling, ids)
+    pools = read_annotations(pool, ids)
+    for p, a in zip(pools, annotations):
+        _same_objects(p, a, pool.root)
+    maps = []
+    for draw in range(draws):
+        rng = np.random.default_rng([seed, draw])
+        swapped = {a.image_id: _good_grasps_on(predictions[a.image_id], p, a, rng)
+                   for p, a in zip(pools, annotations) if a.image_id in predictions}
+        maps.append(float(score(labelling, swapped, ids).map_grasp))
+    return float(np.mean(maps))
+
+
+def map_grasp_ceiling(pool: GraspDataset, labelling: GraspDataset, image_ids: Sequence[str],
+                      draws: int = 5, seed: int = 0) -> MapCeiling:
+    """The :class:`MapCeiling` of ``labelling`` on ``image_ids`` (module doc), ``draws`` >= 1 draws.
+
+    pool: the same scenes with grasps known to be good (e.g. dense labels). Deterministic given
+    ``seed``. DataError where an image's objects differ between the two; UsageError for draws < 1.
+    """
+    if draws < 1:
+        raise UsageError(f"map_grasp_ceiling needs draws >= 1, got {draws}")
+    ids = list(image_ids)
+    annotations = read_annotations(labelling, ids)
+    pools = read_annotations(pool, ids)
+    for p, a in zip(pools, annotations):
+        _same_objects(p, a, pool.root)
+    runs: dict[str, list[float]] = {"accepted": [], "random_ranked": [], "oracle_ranked": []}
+    for draw in range(draws):
+        for oracle, key in ((False, "random_ranked"), (True, "oracle_ranked")):
+            rng = np.random.default_rng([seed, draw])  # the same grasps for both rankings
+            preds = {a.image_id: _perfect_detections(p, a, rng, oracle) for p, a in zip(pools, annotations)}
+            result = score(labelling, preds, ids)
+            runs[key].append(float(result.map_grasp))
+        runs["accepted"].append(float(result.found_grasp_accuracy))
+    objects = sum(len(np.unique(a.grasp_owner)) for a in annotations)
+    return MapCeiling(images=len(ids), objects=objects, draws=draws,
+                      **{key: float(np.mean(values)) for key, values in runs.items()})
