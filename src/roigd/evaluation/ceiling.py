@@ -137,6 +137,19 @@ def _same_objects(pool: Annotation, labels: Annotation, where: str | Path) -> No
                                f"the labelling's {labels.class_names}; both must label the same scenes")
 
 
+def _paired_annotations(pool: GraspDataset, labelling: GraspDataset, image_ids: Sequence[str], draws: int,
+                        caller: str) -> tuple[list[str], list[Annotation], list[Annotation]]:
+    """The ids, the pool's and the labelling's annotations of ``image_ids``, checked to hold the same objects."""
+    if draws < 1:
+        raise UsageError(f"{caller} needs draws >= 1, got {draws}")
+    ids = list(image_ids)
+    annotations = read_annotations(labelling, ids)
+    pools = read_annotations(pool, ids)
+    for p, a in zip(pools, annotations):
+        _same_objects(p, a, pool.root)
+    return ids, pools, annotations
+
+
 def _perfect_detections(pool: Annotation, labels: Annotation, rng: np.random.Generator,
                         oracle: bool) -> ImagePredictions:
     """Every object of ``labels`` found at its box, with a random good grasp of its own from ``pool``."""
@@ -178,13 +191,7 @@ def with_good_grasps(predictions: Mapping[str, ImagePredictions], pool: GraspDat
     The gap to the predictions' own mAP with grasp is what their grasps cost, the gap to
     :attr:`MapCeiling.random_ranked` what their detections cost. Deterministic given ``seed``.
     """
-    if draws < 1:
-        raise UsageError(f"with_good_grasps needs draws >= 1, got {draws}")
-    ids = list(image_ids)
-    annotations = read_annotations(labelling, ids)
-    pools = read_annotations(pool, ids)
-    for p, a in zip(pools, annotations):
-        _same_objects(p, a, pool.root)
+    ids, pools, annotations = _paired_annotations(pool, labelling, image_ids, draws, "with_good_grasps")
     maps = []
     for draw in range(draws):
         rng = np.random.default_rng([seed, draw])
@@ -201,13 +208,7 @@ def map_grasp_ceiling(pool: GraspDataset, labelling: GraspDataset, image_ids: Se
     pool: the same scenes with grasps known to be good (e.g. dense labels). Deterministic given
     ``seed``. DataError where an image's objects differ between the two; UsageError for draws < 1.
     """
-    if draws < 1:
-        raise UsageError(f"map_grasp_ceiling needs draws >= 1, got {draws}")
-    ids = list(image_ids)
-    annotations = read_annotations(labelling, ids)
-    pools = read_annotations(pool, ids)
-    for p, a in zip(pools, annotations):
-        _same_objects(p, a, pool.root)
+    ids, pools, annotations = _paired_annotations(pool, labelling, image_ids, draws, "map_grasp_ceiling")
     runs: dict[str, list[float]] = {"accepted": [], "random_ranked": [], "oracle_ranked": []}
     for draw in range(draws):
         for oracle, key in ((False, "random_ranked"), (True, "oracle_ranked")):
