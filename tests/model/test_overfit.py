@@ -9,7 +9,10 @@ import torch
 from roigd.geometry import box_iou, rectangle_metric
 from roigd.model.factory import build_model
 
-STEPS = 100
+STEPS = 150
+"""Training steps: at 100 the boxes of seed 0 still missed one object (IoU 0.39) on one thread of an
+AVX-512 machine while passing elsewhere; 150 pass on seeds 0-3 with one thread and with two
+(about 1.5 minutes on one thread)."""
 
 
 def _scenes(make_scene):
