@@ -170,7 +170,7 @@ class DetectionResult:
         says whether that grasp scores above the paper's 0.5. None when no such
         object has a grasp. On 300 held-out high-overlap scenes the grasp so
         chosen lifted its object in simulation far more often than the
-        best-scored object's best grasp (README, "Picking any object").
+        best-scored object's best grasp (docs/experiments.md, "Picking any object").
         """
         candidates = [o for o in self.objects if o.score >= min_object_score]
         k = joint_pick([o.score for o in candidates], [o.grasp_scores for o in candidates])

@@ -1,7 +1,7 @@
 """Paired bootstrap over images: how sure is a difference between two predictions files?
 
 A test set of a few hundred scenes is one draw of scenes; another draw moves
-mAP with grasp by several points (docs in the README). Resampling the images
+mAP with grasp by several points (docs/experiments.md). Resampling the images
 with replacement, and scoring both files on the *same* resample, gives the
 spread of the difference that comes from the choice of scenes alone.
 

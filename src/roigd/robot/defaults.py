@@ -16,4 +16,4 @@ DEFAULT_MIN_HEIGHT = 0.006
 DEFAULT_MAX_BLOCKAGE = 0.005
 """Metres a surface seen inside a finger's footprint may rise above the finger tips' target (a few
 millimetres of depth noise or of an edge the finger pushes aside). Chosen on multi-object trials
-of seeds 100, 200 and 300 among 0, 0.5, 1, 2 and 3 cm (see the README)."""
+of seeds 100, 200 and 300 among 0, 0.5, 1, 2 and 3 cm (see docs/experiments.md)."""

@@ -92,7 +92,7 @@ class SimGraspConfig:
         approach (capped at the gripper's ``max_opening``): a predicted width
         a little narrower than the object would put a finger on top of it.
         The default, 1 cm, was chosen on trials of seed 100, never on the
-        reported seed 0 (see the README).
+        reported seed 0 (see docs/experiments.md).
     min_height: grasps whose centre pixel lies less than this many metres
         above the floor are not chosen (see :func:`drop_low_grasps`); 0 keeps
         all. The default, 6 mm, follows from the gripper; on seed 100 it

@@ -12,8 +12,8 @@ is the one written (the instance mask may differ in at most
 and labels it with ``labels``; the scenes, boxes, classes, images, depth and
 masks stay the same (their files are copied), only ``Grasps/`` changes; the
 annotation is copied last, so an annotation on disk means a complete scene.
-The labeller is this version's: a set made before a labeller change (see the
-README) gets the current candidate rules, with the settings given.
+The labeller is this version's: a set made before a labeller change (see
+docs/experiments.md) gets the current candidate rules, with the settings given.
 
 Scene ``id`` draws its candidates from ``SeedSequence([seed, int(id), RELABEL_STREAM])``
 (``seed`` from the source's ``meta.json``), so the result does not depend on
