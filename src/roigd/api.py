@@ -34,6 +34,7 @@ from roigd.data.io import check_same_size, read_depth_png_mm, read_depth_tiff, r
 from roigd.data.torch_dataset import AGNOSTIC_NAME, LabelMap, compose_input
 from roigd.errors import DataError, UsageError
 from roigd.evaluation.predictions import Detection, ImagePredictions, joint_pick
+from roigd.model.fold import fold_frozen_batch_norm
 from roigd.train.checkpoint import LoadedModel, load_model
 from roigd.train.evaluate import resolve_checkpoint, to_image_predictions
 
@@ -278,15 +279,21 @@ class Detector:
 
     @classmethod
     def load(cls, path: str | Path | None = None, device: str | torch.device = "cpu",
-             min_grasp_height: float | None = None) -> "Detector":
+             min_grasp_height: float | None = None, fold_batch_norm: bool = False) -> "Detector":
         """Load a checkpoint (None: the shipped default model; UsageError if not installed).
 
         min_grasp_height: metres; pass over grasps whose centre lies less than
         this above the table (the reach check, :mod:`roigd.model.reach`; the
         detector then needs a depth image). None: the checkpoint's setting.
+        fold_batch_norm: fold the backbone's frozen batch norm into its
+            convolutions (:mod:`roigd.model.fold`): the same detections (to
+            about 1e-4 px), a faster network on a CPU; off by default.
         """
         changes = None if min_grasp_height is None else {"grasp_min_height": min_grasp_height}
-        return cls(load_model(resolve_checkpoint(path), device=device, changes=changes), device=device)
+        loaded = load_model(resolve_checkpoint(path), device=device, changes=changes)
+        if fold_batch_norm:
+            fold_frozen_batch_norm(loaded.model)
+        return cls(loaded, device=device)
 
     @property
     def label_map(self) -> LabelMap:

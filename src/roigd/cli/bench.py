@@ -42,6 +42,9 @@ def register(subparsers) -> None:
     parser.add_argument("--runs", type=int, default=5, help="timed runs per model (median reported)")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--fold-bn", action="store_true",
+                        help="fold frozen batch norm into the convolutions before it in all four networks (and "
+                             "in --detector), as `roigd predict --fold-bn` does")
     parser.add_argument("--detector", action="store_true",
                         help="also time roigd.Detector end to end (real weights: the default model or "
                              "--checkpoint; pre- and post-processing included) on --image or the random input")
@@ -76,7 +79,8 @@ def run(args: argparse.Namespace) -> int:
                              backbone=args.backbone, object_head=args.object_head, proposals=args.proposals,
                              grasp_channels=args.grasp_channels, norm_layer=args.norm,
                              min_size=args.min_size, max_size=args.max_size, objects=args.objects,
-                             runs=args.runs, threads=args.threads, seed=args.seed)
+                             runs=args.runs, threads=args.threads, seed=args.seed,
+                             fold_batch_norm=args.fold_bn)
     with tqdm(total=settings.warmup + settings.runs, desc="bench rounds", file=sys.stderr) as bar:
         result = run_benchmark(settings, progress=bar.update)
     detector = _time_detector(args, settings) if args.detector else None
@@ -96,7 +100,7 @@ def _time_detector(args: argparse.Namespace, settings) -> dict:
     from roigd.train.evaluate import resolve_checkpoint
 
     checkpoint = resolve_checkpoint(args.checkpoint)
-    detector = Detector.load(checkpoint)
+    detector = Detector.load(checkpoint, fold_batch_norm=settings.fold_batch_norm)
     if args.image is not None:
         from roigd.data.io import read_rgb
 
@@ -124,5 +128,6 @@ def _report(result: BenchResult) -> str:
              f"{info['size']} input (network {info['network_input']}), {info['backbone']}, "
              f"{info['object_head']} object head, {info['proposals']} proposals, grasp head width "
              f"{info['grasp_head_channels'] or 'C4'}, {info['norm_layer']}; grasp head on {result.grasp_rois} "
-             f"kept ROIs; {info['threads']} threads, median of {info['runs']} runs"]
+             f"kept ROIs; {info['threads']} threads, median of {info['runs']} runs"
+             + ("; frozen batch norm folded" if info["fold_batch_norm"] else "")]
     return "\n".join(lines)

@@ -60,6 +60,9 @@ def register(subparsers) -> None:
                              "--min-score has the highest object score x grasp score")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device (default: cpu)")
     add_reach_arg(parser)
+    parser.add_argument("--fold-bn", action="store_true",
+                        help="fold the backbone's frozen batch norm into its convolutions: the same detections, "
+                             "a faster network on a CPU (about a quarter off the default model's time here)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     parser.set_defaults(func=run)
 
@@ -84,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
 
     _check_args(args)
     intrinsics = load_intrinsics(args.intrinsics) if args.intrinsics is not None else None
-    detector = Detector.load(args.checkpoint, device=args.device, min_grasp_height=args.min_grasp_height)
+    detector = Detector.load(args.checkpoint, device=args.device, min_grasp_height=args.min_grasp_height,
+                             fold_batch_norm=args.fold_bn)
     if args.target not in (None, ANY_TARGET):  # before any image is read: grasp_for would say so on the first
         check_class_name(args.target, detector.class_names, "--target")
     if args.target == ANY_TARGET and ANY_TARGET in detector.class_names:

@@ -25,6 +25,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from roigd.model.config import ModelConfig
 from roigd.model.factory import MODEL_KINDS, build_model
+from roigd.model.fold import fold_frozen_batch_norm
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,8 @@ class BenchSettings:
     runs: timed runs per model (median reported), after ``warmup`` untimed ones.
     threads: torch intra-op threads.
     seed: seeds the weights and the random input.
+    fold_batch_norm: fold frozen batch norm into the convolution before it
+        in every network (:mod:`roigd.model.fold`).
     """
 
     width: int = 640
@@ -65,6 +68,7 @@ class BenchSettings:
     warmup: int = 1
     threads: int = 2
     seed: int = 0
+    fold_batch_norm: bool = False
 
     def random_image(self) -> np.ndarray:
         """The benchmark's input: (height, width, 3) uint8 noise from ``seed``."""
@@ -114,7 +118,8 @@ class BenchResult:
                 "network_input": f"min {config.min_size} / max {config.max_size}", "backbone": config.backbone,
                 "object_head": config.object_head, "proposals": config.rpn_post_nms_top_n_test,
                 "grasp_head_channels": config.grasp_head_channels, "norm_layer": config.resolved_norm_layer,
-                "objects": s.objects, "threads": s.threads, "runs": s.runs, "runs_ms": self.runs_ms}
+                "objects": s.objects, "threads": s.threads, "runs": s.runs, "fold_batch_norm": s.fold_batch_norm,
+                "runs_ms": self.runs_ms}
 
 
 @contextmanager
@@ -168,12 +173,15 @@ def _ratios(ms: dict[str, float], suffix: str) -> dict[str, float]:
 
 
 def _build_models(settings: BenchSettings) -> dict[str, nn.Module]:
-    """The four networks in eval mode, seeded, from one config (backbone weights not read)."""
+    """The four networks in eval mode, seeded, from one config (backbone weights not read; frozen batch
+    norm folded with ``settings.fold_batch_norm``)."""
     config = settings.model_config()
     models = {}
     for kind in MODEL_KINDS:
         torch.manual_seed(settings.seed)
         models[kind] = build_model(kind, settings.num_classes, config, load_weights=False).eval()
+        if settings.fold_batch_norm:
+            fold_frozen_batch_norm(models[kind])
     return models
 
 
