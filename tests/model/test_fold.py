@@ -84,3 +84,5 @@ def test_bench_folds_all_four_networks_when_asked(capsys) -> None:
     data = json.loads(capsys.readouterr().out)
     assert data["fold_batch_norm"] is True and data["norm_layer"] == "frozen_bn"
     assert all(data[kind] > 0 for kind in ("roigd", "faster-rcnn", "fcgn", "cascade"))
+    assert main(["bench", "--size", "96x64", "--preset", "synth", "--runs", "1", "--fold-bn"]) == 2
+    assert "--norm frozen_bn" in capsys.readouterr().err
