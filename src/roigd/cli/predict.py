@@ -62,7 +62,7 @@ def register(subparsers) -> None:
     add_reach_arg(parser)
     parser.add_argument("--fold-bn", action="store_true",
                         help="fold the backbone's frozen batch norm into its convolutions: the same detections, "
-                             "a faster network on a CPU (about a quarter off the default model's time here)")
+                             "a faster network on a CPU (about a third off the default model's time here)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     parser.set_defaults(func=run)
 
