@@ -177,3 +177,34 @@ def test_the_validation_subset_draws_from_every_joined_folder():
     assert spread_ids(ids, 4) == ["multi/0", "multi/3", "single/0", "single/3"]
     assert spread_ids(ids, 12) == ids and spread_ids(ids, 50) == ids
     assert spread_ids(ids, 1) == ["multi/0"]
+
+
+def test_a_new_grasp_head_width_trains_a_new_head_on_the_checkpoint_layers(source_run, tiny_vmrd, tmp_path):
+    """--grasp-head-channels with --init: a fresh narrower head; --train-only grasp-head moves only it."""
+    init = source_run / "latest.pt"
+    before = load_checkpoint(init)
+    width = before.model["grasp_head.blocks.0.conv1.weight"].shape[0] // 2
+    out = tmp_path / "narrow"
+    assert main(_finetune_args(tiny_vmrd, out, init, 2, "--grasp-head-channels", str(width),
+                               "--train-only", "grasp-head")) == 0
+    after = load_checkpoint(out / "latest.pt")
+    assert after.model_config["grasp_head_channels"] == width
+    assert after.model["grasp_head.blocks.0.conv1.weight"].shape[:2] == (width, width)
+    head = [k for k in after.model if k.startswith("grasp_head.")]
+    rest = [k for k in after.model if not k.startswith("grasp_head.")]
+    assert set(rest) == {k for k in before.model if not k.startswith("grasp_head.")}
+    for key in rest:
+        assert torch.equal(before.model[key], after.model[key]), key
+    # the same run with a learning rate of almost 0 shows the head's starting weights: training moved them
+    fresh = tmp_path / "fresh"
+    assert main(_finetune_args(tiny_vmrd, fresh, init, 1, "--grasp-head-channels", str(width),
+                               "--train-only", "grasp-head", "--lr", "1e-12")) == 0
+    start = load_checkpoint(fresh / "latest.pt")
+    assert max(float((start.model[k] - after.model[k]).abs().max()) for k in head) > 1e-6
+    # the same width as the checkpoint's keeps its grasp head
+    same = tmp_path / "same"
+    assert main(_finetune_args(tiny_vmrd, same, init, 1, "--grasp-head-channels",
+                               str(before.model_config["grasp_head_channels"]), "--lr", "1e-12")) == 0
+    kept = load_checkpoint(same / "latest.pt")
+    for key in before.model:
+        assert torch.allclose(before.model[key].double(), kept.model[key].double(), atol=1e-6, rtol=0), key

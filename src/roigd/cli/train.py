@@ -17,7 +17,8 @@ _TRAIN_FIELDS = {"steps": "steps", "epochs": "epochs", "batch_size": "batch_size
                  "log_every": "log_every", "warmup_steps": "warmup_steps", "train_only": "train_only"}
 _MODEL_FIELDS = {"backbone": "backbone", "input_mode": "input_mode", "depth_encoding": "depth_encoding",
                  "min_size": "min_size", "max_size": "max_size", "grasp_rank_weight": "grasp_rank_weight",
-                 "rpn_anchor_sizes": "rpn_anchor_sizes", "grasp_anchor_size": "grasp_anchor_size"}
+                 "rpn_anchor_sizes": "rpn_anchor_sizes", "grasp_anchor_size": "grasp_anchor_size",
+                 "grasp_head_channels": "grasp_head_channels"}
 
 
 def _anchor_sizes(text: str) -> tuple[int, ...]:
@@ -78,6 +79,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "checkpoint's with --init: the layers keep their shapes)")
     parser.add_argument("--grasp-anchor-size", type=float, metavar="PX",
                         help="side of the grasp head's square oriented anchors in input pixels (synth: 12)")
+    parser.add_argument("--grasp-head-channels", type=int, metavar="N",
+                        help="width of the grasp head's residual blocks (synth: 128); with --init a new width "
+                             "gives a new grasp head (weights from --seed) on the checkpoint's other layers")
     parser.add_argument("--train-only", choices=TRAIN_ONLY,
                         help="train only this part (grasp-head: ROI-GD's or FCGN's grasp head; the rest keeps "
                              "its weights, e.g. when fine-tuning with --init)")

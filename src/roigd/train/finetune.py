@@ -9,7 +9,11 @@ a depth filter that is the mean of its RGB filters, the rule used when ImageNet
 weights are widened (:mod:`roigd.model.backbone`). A depth filter of zeros, which
 would keep the RGB network's outputs at the first step, stayed near zero over a
 600-step fine-tune (mean absolute weight 0.008 against 0.45 for the RGB ones):
-the network did not learn to use depth.
+the network did not learn to use depth. A run whose grasp head has another
+width than the checkpoint's (``--grasp-head-channels``) keeps the new head's
+own initial weights and takes every other layer from the checkpoint: with
+``--train-only grasp-head`` that trains a narrower (cheaper) head on a trained
+detector.
 """
 
 from __future__ import annotations
@@ -81,16 +85,30 @@ def with_depth_filters(state: dict[str, torch.Tensor], model: nn.Module) -> dict
     return out
 
 
-def load_init(path: str | Path, kind: str, model: nn.Module, device: torch.device) -> None:
+GRASP_HEAD_PREFIX = "grasp_head."
+
+
+def without_grasp_head(state: dict[str, torch.Tensor], model: nn.Module) -> dict[str, torch.Tensor]:
+    """``state`` with ``model``'s own grasp head weights in place of the stored ones."""
+    own = {k: v for k, v in model.state_dict().items() if k.startswith(GRASP_HEAD_PREFIX)}
+    return {**{k: v for k, v in state.items() if not k.startswith(GRASP_HEAD_PREFIX)}, **own}
+
+
+def load_init(path: str | Path, kind: str, model: nn.Module, device: torch.device,
+              grasp_head_channels: int | None = None) -> None:
     """Load the starting weights of a fine-tuning run into ``model`` (a ``kind`` network).
 
     An ``"rgb"`` checkpoint gets depth filters where ``model`` takes RGB-D
     (:func:`with_depth_filters`; nothing changes for any other network).
+    grasp_head_channels: the run's grasp head width; when it differs from the
+    checkpoint's, ``model`` keeps its own (new) grasp head (:func:`without_grasp_head`).
     """
     ckpt = load_checkpoint(path, map_location=device)
     state = initial_state(ckpt, kind, path)
     if ckpt.model_config.get("input_mode", "rgb") == "rgb":
         state = with_depth_filters(state, model)
+    if grasp_head_channels != ckpt.model_config.get("grasp_head_channels"):
+        state = without_grasp_head(state, model)
     try:
         model.load_state_dict(state)
     except RuntimeError as exc:

@@ -197,7 +197,8 @@ class _Run:
         else:
             self.state = _State()
             if spec.init is not None:
-                load_init(spec.init, spec.model_kind, self.model, self.device)
+                load_init(spec.init, spec.model_kind, self.model, self.device,
+                          grasp_head_channels=spec.model_config.grasp_head_channels)
         self.log = TrainingLog.resume(paths.log, paths.curves, self.state.step) if ctx.is_main else None
         self.trained = DistributedDataParallel(self.model, find_unused_parameters=True) if ctx.enabled \
             else self.model
