@@ -274,3 +274,20 @@ def test_rank_weight_adds_a_named_loss_only_when_asked_and_is_zero_without_posit
     assert logits.grad[0, _index(3, 2, 2), 1] < 0  # raising the positive's score lowers the loss
     empty = grasp_losses(logits, deltas, _assign([]), 3.0, 10.0, rank_weight=0.5)
     assert empty["loss_grasp_rank"].item() == 0.0
+
+
+def test_the_distillation_loss_is_zero_only_for_the_teacher_outputs():
+    from roigd.model.distill import distillation_loss
+    torch.manual_seed(0)
+    logits, deltas = torch.randn(3, 8, 2), torch.randn(3, 8, 5)
+    same = distillation_loss(logits, deltas, logits, deltas, reg_weight=10.0)
+    entropy = -(torch.softmax(logits, -1) * torch.log_softmax(logits, -1)).sum(-1).mean()
+    torch.testing.assert_close(same, entropy)  # soft cross-entropy of p with itself: p's entropy, no reg term
+    student = logits.clone().requires_grad_(True)
+    moved = distillation_loss(student, deltas + 1.0, logits, deltas, reg_weight=10.0)
+    assert float(moved.detach()) > float(same)
+    moved.backward()
+    assert torch.isfinite(student.grad).all()
+    empty = distillation_loss(torch.zeros(0, 8, 2), torch.zeros(0, 8, 5), torch.zeros(0, 8, 2),
+                              torch.zeros(0, 8, 5), reg_weight=10.0)
+    assert float(empty) == 0.0

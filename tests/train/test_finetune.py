@@ -208,3 +208,19 @@ def test_a_new_grasp_head_width_trains_a_new_head_on_the_checkpoint_layers(sourc
     kept = load_checkpoint(same / "latest.pt")
     for key in before.model:
         assert torch.allclose(before.model[key].double(), kept.model[key].double(), atol=1e-6, rtol=0), key
+
+
+def test_a_narrower_head_distils_the_checkpoint_head(source_run, tiny_vmrd, tmp_path, capsys):
+    """--grasp-distill-weight: the init checkpoint's head is the teacher; its loss is logged; refused without --init."""
+    init = source_run / "latest.pt"
+    out = tmp_path / "distilled"
+    assert main(_finetune_args(tiny_vmrd, out, init, 2, "--grasp-head-channels", "16", "--train-only", "grasp-head",
+                               "--grasp-distill-weight", "1")) == 0
+    header, *rows = (out / "log.csv").read_text().splitlines()
+    column = header.split(",").index("loss_grasp_distill")
+    values = [float(row.split(",")[column]) for row in rows if row.split(",")[column]]
+    assert values and all(np.isfinite(values)) and max(values) > 0
+    assert load_checkpoint(out / "latest.pt").model_config["grasp_distill_weight"] == 1.0
+    capsys.readouterr()
+    assert main(_train_args(tiny_vmrd, tmp_path / "alone", 1, "--grasp-distill-weight", "1")) == 2
+    assert "needs --init" in capsys.readouterr().err

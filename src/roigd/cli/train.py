@@ -18,7 +18,7 @@ _TRAIN_FIELDS = {"steps": "steps", "epochs": "epochs", "batch_size": "batch_size
 _MODEL_FIELDS = {"backbone": "backbone", "input_mode": "input_mode", "depth_encoding": "depth_encoding",
                  "min_size": "min_size", "max_size": "max_size", "grasp_rank_weight": "grasp_rank_weight",
                  "rpn_anchor_sizes": "rpn_anchor_sizes", "grasp_anchor_size": "grasp_anchor_size",
-                 "grasp_head_channels": "grasp_head_channels"}
+                 "grasp_head_channels": "grasp_head_channels", "grasp_distill_weight": "grasp_distill_weight"}
 
 
 def _anchor_sizes(text: str) -> tuple[int, ...]:
@@ -87,6 +87,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "its weights, e.g. when fine-tuning with --init)")
     parser.add_argument("--grasp-rank-weight", type=float,
                         help="weight of the grasp ranking loss (default 0: off, as in the paper)")
+    parser.add_argument("--grasp-distill-weight", type=float, metavar="W",
+                        help="with --init: also learn the --init checkpoint's grasp head outputs, with this weight "
+                             "(default 0: off; e.g. for a narrower head from --grasp-head-channels)")
     parser.add_argument("--json", action="store_true", help="print one JSON object with the result")
     parser.set_defaults(func=run)
 

@@ -111,6 +111,9 @@ class ModelConfig:
         grasp_rank_weight: weight of the grasp ranking loss (0: off, the
             paper; see :mod:`roigd.model.grasp_targets`), inside the grasp
             loss that ``grasp_loss_weight`` scales.
+        grasp_distill_weight: weight of the distillation loss from a teacher
+            grasp head (0: off; training only, see :mod:`roigd.model.distill`),
+            inside the same grasp loss.
         grasp_target_std: all five grasp targets are divided by this (0.4).
         grasp_top_k: grasps returned per object, best first.
         grasp_score_calibration: ``(a, b)`` with a > 0: ROI-GD reports the
@@ -186,6 +189,7 @@ class ModelConfig:
     grasp_loss_weight: float = 1.0
     grasp_reg_weight: float = 10.0
     grasp_rank_weight: float = 0.0
+    grasp_distill_weight: float = 0.0
     grasp_target_std: float = 0.4
     grasp_top_k: int = 5
     grasp_score_calibration: tuple[float, float] | None = None
@@ -211,8 +215,9 @@ class ModelConfig:
                 raise UsageError(f"model config: {name} must be >= 1, got {getattr(self, name)}")
         if self.grasp_head_channels is not None and self.grasp_head_channels < 4:
             raise UsageError(f"model config: grasp_head_channels must be >= 4, got {self.grasp_head_channels}")
-        if not float(self.grasp_rank_weight) >= 0:
-            raise UsageError(f"model config: grasp_rank_weight must be >= 0, got {self.grasp_rank_weight}")
+        for name in ("grasp_rank_weight", "grasp_distill_weight"):
+            if not float(getattr(self, name)) >= 0:
+                raise UsageError(f"model config: {name} must be >= 0, got {getattr(self, name)}")
         if self.grasp_anchor_size <= 0 or self.grasp_target_std <= 0:
             raise UsageError("model config: grasp_anchor_size and grasp_target_std must be > 0")
         if not self.rpn_anchor_sizes or not self.rpn_aspect_ratios:

@@ -39,9 +39,11 @@ from torch import Tensor
 from torchvision.models.detection.generalized_rcnn import GeneralizedRCNN
 from torchvision.models.detection.roi_heads import fastrcnn_loss
 
+from roigd.errors import RoigdError
 from roigd.model.backbone import norm_layer_factory
 from roigd.model.config import ModelConfig
 from roigd.model.detector import FEATURE_NAME, Detections, build_detector_parts, check_targets, select_detections
+from roigd.model.distill import distillation_loss, frozen_teacher
 from roigd.model.grasp_coder import GraspCoder
 from roigd.model.grasp_head import GraspHead, calibrate_scores, decode_top_grasps
 from roigd.model.grasp_targets import assign_grasp_targets, grasp_losses
@@ -64,6 +66,11 @@ class ROIGD(GeneralizedRCNN):
                                     norm_layer_factory(config.head_norm_layer))
         self.coder = GraspCoder(config.grasp_anchor_size, config.grasp_angles, config.grasp_target_std)
         self.grid = (config.roi_size, config.roi_size)
+        self._teacher: list[GraspHead] = []  # a list: not a registered submodule, not in the state dict
+
+    def set_grasp_teacher(self, head: GraspHead) -> None:
+        """The frozen grasp head that ``grasp_distill_weight`` > 0 distils from (training only)."""
+        self._teacher[:] = [frozen_teacher(head)]
 
     def forward(self, images: list[Tensor], targets: list[dict[str, Tensor]] | None = None):
         """Losses (training) or per-image detections with grasps (eval); see the module docstring."""
@@ -102,8 +109,19 @@ class ROIGD(GeneralizedRCNN):
         grasp_targets = assign_grasp_targets(self.coder, rois, self.grid, grasps, pair_roi,
                                              self.config.positive_angle,
                                              self.config.grasp_ignore_near, self.config.grasp_positive_iou)
-        return grasp_losses(class_logits, deltas, grasp_targets, self.config.grasp_hard_negative_ratio,
-                            self.config.grasp_reg_weight, self.config.grasp_rank_weight)
+        losses = grasp_losses(class_logits, deltas, grasp_targets, self.config.grasp_hard_negative_ratio,
+                              self.config.grasp_reg_weight, self.config.grasp_rank_weight)
+        if self.config.grasp_distill_weight > 0:
+            losses["loss_grasp_distill"] = self.config.grasp_distill_weight * self._distill(pooled[pos], class_logits,
+                                                                                           deltas)
+        return losses
+
+    def _distill(self, pooled: Tensor, class_logits: Tensor, deltas: Tensor) -> Tensor:
+        if not self._teacher:
+            raise RoigdError("grasp_distill_weight > 0 needs a teacher grasp head (set_grasp_teacher)")
+        with torch.no_grad():
+            teacher_logits, teacher_deltas = self._teacher[0](pooled)
+        return distillation_loss(class_logits, deltas, teacher_logits, teacher_deltas, self.config.grasp_reg_weight)
 
     def _detect(self, features: dict[str, Tensor], proposals: list[Tensor],
                 image_sizes: list[tuple[int, int]]) -> list[dict[str, Tensor]]:

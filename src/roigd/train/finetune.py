@@ -28,6 +28,7 @@ from roigd.data.torch_dataset import LabelMap
 from roigd.errors import DataError, UsageError
 from roigd.model.backbone import widen_rgb_weight
 from roigd.model.config import ModelConfig
+from roigd.model.factory import build_model
 from roigd.train.checkpoint import Checkpoint, load_checkpoint
 from roigd.train.combine import PARTS, part_state
 
@@ -114,3 +115,22 @@ def load_init(path: str | Path, kind: str, model: nn.Module, device: torch.devic
     except RuntimeError as exc:
         first = str(exc).strip().splitlines()[0]
         raise DataError(Path(path), f"its weights do not fit this network: {first}") from None
+
+
+def load_grasp_teacher(path: str | Path, kind: str, device: torch.device) -> nn.Module:
+    """The grasp head of checkpoint ``path`` (its ``kind`` network), to distil from.
+
+    Built with the checkpoint's own settings (its width may differ from the
+    run's) and moved to ``device``; in training mode or not, it is not trained
+    (:func:`roigd.model.distill.frozen_teacher`).
+    """
+    ckpt = load_checkpoint(path, map_location=device)
+    state = initial_state(ckpt, kind, path)
+    config = ModelConfig.from_dict(ckpt.model_config)
+    network = build_model(kind, LabelMap.from_dict(ckpt.label_map).num_classes, config, load_weights=False)
+    try:
+        network.load_state_dict(state)
+    except RuntimeError as exc:
+        first = str(exc).strip().splitlines()[0]
+        raise DataError(Path(path), f"its weights do not fit its own settings: {first}") from None
+    return network.grasp_head.to(device)

@@ -31,7 +31,7 @@ from roigd.errors import RoigdError
 from roigd.model.factory import build_model
 from roigd.train.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from roigd.train.distributed import DistContext, StepBatchSampler, barrier, mean_over_processes, step_seed, step_slots
-from roigd.train.finetune import load_init
+from roigd.train.finetune import load_grasp_teacher, load_init
 from roigd.train.history import TrainingLog, loss_column
 from roigd.train.run_dir import RunPaths, RunSpec, prepare_run_dir
 from roigd.train.schedule import LRFactor
@@ -199,6 +199,8 @@ class _Run:
             if spec.init is not None:
                 load_init(spec.init, spec.model_kind, self.model, self.device,
                           grasp_head_channels=spec.model_config.grasp_head_channels)
+        if spec.model_config.grasp_distill_weight > 0:  # RunSpec checked: roigd, with init
+            self.model.set_grasp_teacher(load_grasp_teacher(spec.init, spec.model_kind, self.device))
         self.log = TrainingLog.resume(paths.log, paths.curves, self.state.step) if ctx.is_main else None
         self.trained = DistributedDataParallel(self.model, find_unused_parameters=True) if ctx.enabled \
             else self.model

@@ -59,6 +59,9 @@ class RunSpec:
         if self.train_config.train_only == "grasp-head" and self.model_kind not in GRASP_HEAD_KINDS:
             raise UsageError(f"--train-only grasp-head needs a {' or '.join(GRASP_HEAD_KINDS)} network, "
                              f"not {self.model_kind}")
+        if self.model_config.grasp_distill_weight > 0 and (self.model_kind != "roigd" or self.init is None):
+            raise UsageError("--grasp-distill-weight distils the grasp head of the --init checkpoint into a roigd "
+                             "network: it needs --init and --model roigd")
 
     def to_dict(self) -> dict[str, Any]:
         return {"model_kind": self.model_kind, "model_config": self.model_config.to_dict(),
