@@ -86,3 +86,11 @@ def test_bench_folds_all_four_networks_when_asked(capsys) -> None:
     assert all(data[kind] > 0 for kind in ("roigd", "faster-rcnn", "fcgn", "cascade"))
     assert main(["bench", "--size", "96x64", "--preset", "synth", "--runs", "1", "--fold-bn"]) == 2
     assert "--norm frozen_bn" in capsys.readouterr().err
+
+
+def test_bench_settings_refuse_to_fold_networks_without_frozen_batch_norm() -> None:
+    from roigd.errors import UsageError
+    from roigd.model.bench import BenchSettings
+    with pytest.raises(UsageError, match="--norm frozen_bn"):
+        BenchSettings(norm_layer="gn", fold_batch_norm=True)
+    assert BenchSettings(norm_layer="frozen_bn", fold_batch_norm=True).fold_batch_norm

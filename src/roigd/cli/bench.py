@@ -81,9 +81,6 @@ def run(args: argparse.Namespace) -> int:
                              min_size=args.min_size, max_size=args.max_size, objects=args.objects,
                              runs=args.runs, threads=args.threads, seed=args.seed,
                              fold_batch_norm=args.fold_bn)
-    if args.fold_bn and settings.model_config().resolved_norm_layer != "frozen_bn":
-        raise UsageError("--fold-bn folds frozen batch norm, and these networks have none "
-                         "(random weights are timed with GroupNorm): add --norm frozen_bn")
     with tqdm(total=settings.warmup + settings.runs, desc="bench rounds", file=sys.stderr) as bar:
         result = run_benchmark(settings, progress=bar.update)
     detector = _time_detector(args, settings) if args.detector else None

@@ -23,6 +23,7 @@ import torch
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
+from roigd.errors import UsageError
 from roigd.model.config import ModelConfig
 from roigd.model.factory import MODEL_KINDS, build_model
 from roigd.model.fold import fold_frozen_batch_norm
@@ -49,7 +50,8 @@ class BenchSettings:
     threads: torch intra-op threads.
     seed: seeds the weights and the random input.
     fold_batch_norm: fold frozen batch norm into the convolution before it
-        in every network (:mod:`roigd.model.fold`).
+        in every network (:mod:`roigd.model.fold`); UsageError where the
+        networks have no frozen batch norm (nothing would be folded).
     """
 
     width: int = 640
@@ -69,6 +71,11 @@ class BenchSettings:
     threads: int = 2
     seed: int = 0
     fold_batch_norm: bool = False
+
+    def __post_init__(self) -> None:
+        if self.fold_batch_norm and self.model_config().resolved_norm_layer != "frozen_bn":
+            raise UsageError("--fold-bn folds frozen batch norm, and these networks have none "
+                             "(random weights are timed with GroupNorm): add --norm frozen_bn")
 
     def random_image(self) -> np.ndarray:
         """The benchmark's input: (height, width, 3) uint8 noise from ``seed``."""
