@@ -221,6 +221,9 @@ def test_a_narrower_head_distils_the_checkpoint_head(source_run, tiny_vmrd, tmp_
     values = [float(row.split(",")[column]) for row in rows if row.split(",")[column]]
     assert values and all(np.isfinite(values)) and max(values) > 0
     assert load_checkpoint(out / "latest.pt").model_config["grasp_distill_weight"] == 1.0
+    again = tmp_path / "again"  # a fine-tune of the distilled network does not distil unless asked
+    assert main(_finetune_args(tiny_vmrd, again, out / "latest.pt", 1)) == 0
+    assert load_checkpoint(again / "latest.pt").model_config["grasp_distill_weight"] == 0.0
     capsys.readouterr()
     assert main(_train_args(tiny_vmrd, tmp_path / "alone", 1, "--grasp-distill-weight", "1")) == 2
     assert "needs --init" in capsys.readouterr().err

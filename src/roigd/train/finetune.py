@@ -66,7 +66,8 @@ def init_spec_parts(path: Path, kind: str | None, model_changes: dict, train_dat
     if len(sizes) != len(stored.rpn_anchor_sizes):
         raise UsageError(f"{path} has {len(stored.rpn_anchor_sizes)} RPN anchor sizes, not {len(sizes)}: "
                          "--rpn-anchor-sizes may change their values, not their number")
-    return kind, stored.replace(**model_changes), label_map
+    # distillation belongs to the run that asked for it, not to the runs fine-tuned from its checkpoint
+    return kind, stored.replace(**{"grasp_distill_weight": 0.0, **model_changes}), label_map
 
 
 def with_depth_filters(state: dict[str, torch.Tensor], model: nn.Module) -> dict[str, torch.Tensor]:
