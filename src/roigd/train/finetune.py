@@ -102,20 +102,16 @@ def load_init(path: str | Path, kind: str, model: nn.Module, device: torch.devic
 
     An ``"rgb"`` checkpoint gets depth filters where ``model`` takes RGB-D
     (:func:`with_depth_filters`; nothing changes for any other network).
-    grasp_head_channels: the run's grasp head width; when it differs from the
+    grasp_head_channels: the run's grasp head width; when given and not the
     checkpoint's, ``model`` keeps its own (new) grasp head (:func:`without_grasp_head`).
     """
     ckpt = load_checkpoint(path, map_location=device)
     state = initial_state(ckpt, kind, path)
     if ckpt.model_config.get("input_mode", "rgb") == "rgb":
         state = with_depth_filters(state, model)
-    if grasp_head_channels != ckpt.model_config.get("grasp_head_channels"):
+    if grasp_head_channels is not None and grasp_head_channels != ckpt.model_config.get("grasp_head_channels"):
         state = without_grasp_head(state, model)
-    try:
-        model.load_state_dict(state)
-    except RuntimeError as exc:
-        first = str(exc).strip().splitlines()[0]
-        raise DataError(Path(path), f"its weights do not fit this network: {first}") from None
+    _load_state(model, state, path, "this network")
 
 
 def load_grasp_teacher(path: str | Path, kind: str, device: torch.device) -> nn.Module:
@@ -129,9 +125,14 @@ def load_grasp_teacher(path: str | Path, kind: str, device: torch.device) -> nn.
     state = initial_state(ckpt, kind, path)
     config = ModelConfig.from_dict(ckpt.model_config)
     network = build_model(kind, LabelMap.from_dict(ckpt.label_map).num_classes, config, load_weights=False)
+    _load_state(network, state, path, "its own settings")
+    return network.grasp_head.to(device)
+
+
+def _load_state(model: nn.Module, state: dict[str, torch.Tensor], path: str | Path, what: str) -> None:
+    """``model.load_state_dict(state)``; a one-line DataError naming ``path`` where the shapes do not fit."""
     try:
-        network.load_state_dict(state)
+        model.load_state_dict(state)
     except RuntimeError as exc:
         first = str(exc).strip().splitlines()[0]
-        raise DataError(Path(path), f"its weights do not fit its own settings: {first}") from None
-    return network.grasp_head.to(device)
+        raise DataError(Path(path), f"its weights do not fit {what}: {first}") from None
