@@ -64,3 +64,19 @@ def test_cli_times_the_detector_on_a_real_image(shared_data, tiny_checkpoint, tm
     assert main(["bench", "--size", "64x64", "--runs", "1", "--proposals", "4", "--objects", "1", "--threads", "1",
                  "--detector", "--checkpoint", str(checkpoint)]) == 0
     assert "Detector (real weights)" in capsys.readouterr().out
+
+
+def test_fcgn_grasp_head_width_of_its_own() -> None:
+    settings = BenchSettings(width=96, height=64, proposals=8, objects=2, runs=1, warmup=0, threads=1,
+                             grasp_channels=32, fcgn_grasp_channels=16)
+    assert settings.model_config_for("roigd").grasp_head_channels == 32
+    assert settings.model_config_for("fcgn").grasp_head_channels == 16
+    assert settings.model_config_for("cascade").grasp_head_channels == 16
+    narrow = run_benchmark(settings)
+    same = run_benchmark(BenchSettings(width=96, height=64, proposals=8, objects=2, runs=1, warmup=0, threads=1,
+                                       grasp_channels=32))
+    assert narrow.gflops["roigd"] == pytest.approx(same.gflops["roigd"])
+    assert narrow.gflops["faster-rcnn"] == pytest.approx(same.gflops["faster-rcnn"])
+    assert narrow.gflops["fcgn"] < same.gflops["fcgn"] and narrow.gflops["cascade"] < same.gflops["cascade"]
+    info = narrow.to_dict()
+    assert info["grasp_head_channels"] == 32 and info["fcgn_grasp_head_channels"] == 16

@@ -34,6 +34,9 @@ def register(subparsers) -> None:
     parser.add_argument("--proposals", type=int, default=None, help="RPN proposals kept at test time")
     parser.add_argument("--grasp-channels", type=int, default=None,
                         help="width of the grasp head in ROI-GD and FCGN")
+    parser.add_argument("--fcgn-grasp-channels", type=int, default=None,
+                        help="width of FCGN's grasp head (alone and in the cascade) where it differs from "
+                             "ROI-GD's (default: --grasp-channels)")
     parser.add_argument("--norm", choices=NORM_LAYERS, default=None, help="normalisation layers")
     parser.add_argument("--min-size", type=int, default=None, help="resize the shorter side to this")
     parser.add_argument("--max-size", type=int, default=None, help="longest side after resizing")
@@ -71,13 +74,15 @@ def run(args: argparse.Namespace) -> int:
     from roigd.model.bench import BenchSettings, run_benchmark
 
     width, height = parse_size(args.size)
-    for name in ("proposals", "objects", "runs", "threads", "min_size", "max_size", "grasp_channels"):
+    for name in ("proposals", "objects", "runs", "threads", "min_size", "max_size", "grasp_channels",
+                 "fcgn_grasp_channels"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be >= 1")
     settings = BenchSettings(width=width, height=height,
                              base=get_preset(args.preset).model if args.preset else None,
                              backbone=args.backbone, object_head=args.object_head, proposals=args.proposals,
-                             grasp_channels=args.grasp_channels, norm_layer=args.norm,
+                             grasp_channels=args.grasp_channels,
+                             fcgn_grasp_channels=args.fcgn_grasp_channels, norm_layer=args.norm,
                              min_size=args.min_size, max_size=args.max_size, objects=args.objects,
                              runs=args.runs, threads=args.threads, seed=args.seed,
                              fold_batch_norm=args.fold_bn)
@@ -118,6 +123,12 @@ def _detector_report(detector: dict) -> str:
             + f"\n{detector['size']} image ({detector['image']}), {detector['checkpoint']}")
 
 
+def _fcgn_width(info: dict) -> str:
+    """``" (FCGN 128)"`` where FCGN's grasp head width differs from ROI-GD's, else ``""``."""
+    fcgn = info["fcgn_grasp_head_channels"]
+    return "" if fcgn == info["grasp_head_channels"] else f" (FCGN {fcgn or 'C4'})"
+
+
 def _report(result: BenchResult) -> str:
     rows = [[kind, ms, result.min_ms[kind], result.cpu_ms[kind], result.gflops[kind], 1000.0 / ms]
             for kind, ms in result.ms.items()]
@@ -127,7 +138,7 @@ def _report(result: BenchResult) -> str:
              format_table(["ratio", "value"], [[k, v] for k, v in result.ratios.items()]), "",
              f"{info['size']} input (network {info['network_input']}), {info['backbone']}, "
              f"{info['object_head']} object head, {info['proposals']} proposals, grasp head width "
-             f"{info['grasp_head_channels'] or 'C4'}, {info['norm_layer']}; grasp head on {result.grasp_rois} "
-             f"kept ROIs; {info['threads']} threads, median of {info['runs']} runs"
+             f"{info['grasp_head_channels'] or 'C4'}{_fcgn_width(info)}, {info['norm_layer']}; "
+             f"grasp head on {result.grasp_rois} kept ROIs; {info['threads']} threads, median of {info['runs']} runs"
              + ("; frozen batch norm folded" if info["fold_batch_norm"] else "")]
     return "\n".join(lines)

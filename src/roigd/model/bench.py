@@ -39,7 +39,10 @@ class BenchSettings:
         proposals, no resizing of the input).
     backbone, object_head, proposals (RPN test proposals), grasp_channels
         (``grasp_head_channels``), norm_layer, min_size, max_size: override
-        the base config's field where not None. A base meant for pretrained
+        the base config's field where not None.
+    fcgn_grasp_channels: grasp head width of FCGN (alone and in the
+        cascade) where not None, so that ROI-GD with one width can be timed
+        against a cascade whose FCGN has another; None: as ROI-GD's. A base meant for pretrained
         weights (frozen batch norm) is timed with GroupNorm unless
         ``norm_layer`` says otherwise: with random weights frozen batch norm
         is the identity and deep ResNets' activations grow without bound,
@@ -61,6 +64,7 @@ class BenchSettings:
     object_head: str | None = None
     proposals: int | None = None
     grasp_channels: int | None = None
+    fcgn_grasp_channels: int | None = None
     norm_layer: str | None = None
     min_size: int | None = None
     max_size: int | None = None
@@ -94,6 +98,14 @@ class BenchSettings:
             changes["norm_layer"] = "gn"
         return base.replace(**changes, box_score_thresh=0.0, detections_per_img=self.objects)
 
+    def model_config_for(self, kind: str) -> ModelConfig:
+        """The config of one of ``MODEL_KINDS``: :meth:`model_config`, with FCGN's grasp head width
+        (``fcgn`` and ``cascade``) set from ``fcgn_grasp_channels`` where given."""
+        config = self.model_config()
+        if kind in ("fcgn", "cascade") and self.fcgn_grasp_channels is not None:
+            config = config.replace(grasp_head_channels=self.fcgn_grasp_channels)
+        return config
+
 
 @dataclass
 class BenchResult:
@@ -124,7 +136,9 @@ class BenchResult:
                 "gflops": self.gflops, "grasp_rois": self.grasp_rois, "size": f"{s.width}x{s.height}",
                 "network_input": f"min {config.min_size} / max {config.max_size}", "backbone": config.backbone,
                 "object_head": config.object_head, "proposals": config.rpn_post_nms_top_n_test,
-                "grasp_head_channels": config.grasp_head_channels, "norm_layer": config.resolved_norm_layer,
+                "grasp_head_channels": config.grasp_head_channels,
+                "fcgn_grasp_head_channels": self.settings.model_config_for("fcgn").grasp_head_channels,
+                "norm_layer": config.resolved_norm_layer,
                 "objects": s.objects, "threads": s.threads, "runs": s.runs, "fold_batch_norm": s.fold_batch_norm,
                 "runs_ms": self.runs_ms}
 
@@ -180,12 +194,12 @@ def _ratios(ms: dict[str, float], suffix: str) -> dict[str, float]:
 
 
 def _build_models(settings: BenchSettings) -> dict[str, nn.Module]:
-    """The four networks in eval mode, seeded, from one config (backbone weights not read; frozen batch
-    norm folded with ``settings.fold_batch_norm``)."""
-    config = settings.model_config()
+    """The four networks in eval mode, seeded, from one config (FCGN's grasp head width aside; backbone
+    weights not read; frozen batch norm folded with ``settings.fold_batch_norm``)."""
     models = {}
     for kind in MODEL_KINDS:
         torch.manual_seed(settings.seed)
+        config = settings.model_config_for(kind)
         models[kind] = build_model(kind, settings.num_classes, config, load_weights=False).eval()
         if settings.fold_batch_norm:
             fold_frozen_batch_norm(models[kind])
