@@ -50,7 +50,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--split", help="training split (default: trainval for vmrd, iw-0-train otherwise)")
     parser.add_argument("--val-split", help="validation split (default: no validation)")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device (default: cpu)")
-    parser.add_argument("--steps", type=int, help="optimiser steps of the whole run")
+    parser.add_argument("--steps", type=int,
+                        help="optimiser steps of the whole run (with --resume: a new total, and the learning-rate "
+                             "schedule of the steps left follows the new total, so a longer cosine restarts higher)")
     parser.add_argument("--epochs", type=float, help="epochs of the whole run (replaces --steps)")
     parser.add_argument("--batch-size", type=int, help="images per step over all processes")
     parser.add_argument("--micro-batch", type=int, help="images per forward pass (gradients averaged)")

@@ -30,7 +30,8 @@ GRASP_HEAD_KINDS = ("roigd", "fcgn")
 
 RESUMABLE_CHANGES = ("steps", "epochs", "val_every", "val_max_images", "val_score", "checkpoint_every",
                      "log_every", "workers")
-"""Train-config fields a resumed run may change (they do not change the steps already done)."""
+"""Train-config fields a resumed run may change (they do not change the steps already done; a new ``steps``
+or ``epochs`` gives the steps left the schedule of the new total)."""
 
 
 @dataclass(frozen=True)
