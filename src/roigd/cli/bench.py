@@ -33,7 +33,7 @@ def register(subparsers) -> None:
                         help="object head of the detector in ROI-GD and the cascade")
     parser.add_argument("--proposals", type=int, default=None, help="RPN proposals kept at test time")
     parser.add_argument("--grasp-channels", type=int, default=None,
-                        help="width of the grasp head in ROI-GD and FCGN")
+                        help="width of the grasp head in ROI-GD and FCGN (FCGN's: see --fcgn-grasp-channels)")
     parser.add_argument("--fcgn-grasp-channels", type=int, default=None,
                         help="width of FCGN's grasp head (alone and in the cascade) where it differs from "
                              "ROI-GD's (default: --grasp-channels)")

@@ -1,8 +1,9 @@
 """Inference timing of ROI-GD, Faster R-CNN, FCGN and the cascade on one input.
 
 All four networks are built from one :class:`~roigd.model.config.ModelConfig`
-(same backbone, input size, object head and test-time proposals), so the
-detector inside ROI-GD and inside the cascade is the same. Weights are
+(same backbone, input size, object head and test-time proposals; only FCGN's
+grasp head width may be set apart), so the detector inside ROI-GD and inside
+the cascade is the same. Weights are
 random (``config.weights`` is not read): timings do not depend on them,
 except through how many detections survive NMS. To make the grasp head run on a realistic number of kept ROIs,
 the benchmark sets the score threshold to 0 and ``detections_per_img`` to
@@ -39,14 +40,14 @@ class BenchSettings:
         proposals, no resizing of the input).
     backbone, object_head, proposals (RPN test proposals), grasp_channels
         (``grasp_head_channels``), norm_layer, min_size, max_size: override
-        the base config's field where not None.
-    fcgn_grasp_channels: grasp head width of FCGN (alone and in the
-        cascade) where not None, so that ROI-GD with one width can be timed
-        against a cascade whose FCGN has another; None: as ROI-GD's. A base meant for pretrained
+        the base config's field where not None. A base meant for pretrained
         weights (frozen batch norm) is timed with GroupNorm unless
         ``norm_layer`` says otherwise: with random weights frozen batch norm
         is the identity and deep ResNets' activations grow without bound,
         which leaves no realistic detections.
+    fcgn_grasp_channels: grasp head width of FCGN (alone and in the
+        cascade) where not None, so that ROI-GD with one width can be timed
+        against a cascade whose FCGN has another; None: as ROI-GD's.
     objects: detections kept per image (the grasp head's ROI count).
     num_classes: foreground classes of the object head.
     runs: timed runs per model (median reported), after ``warmup`` untimed ones.
