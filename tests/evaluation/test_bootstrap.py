@@ -39,7 +39,7 @@ def random_scenes(rng: np.random.Generator, n: int) -> tuple[MemoryDataset, dict
                 label = name if rng.random() < 0.9 else CLASSES[(CLASSES.index(name) + 1) % 3]
                 box = [x + rng.normal(0, 8), 10, x + 80, 90]
                 dets.append(Detection(label=label, score=float(rng.random()), box=box, grasps=[list(g)],
-                                      grasp_scores=[0.9]))
+                                      grasp_scores=[float(rng.uniform(0.3, 1.0))]))
         if rng.random() < 0.5:
             dets.append(Detection(label=CLASSES[0], score=float(rng.random()), box=[500, 200, 560, 260],
                                   grasps=[[530, 230, 30, 10, 0]], grasp_scores=[0.5]))
@@ -64,18 +64,18 @@ def duplicated(data: MemoryDataset, preds: dict[str, ImagePredictions],
     return MemoryDataset(anns), out
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_a_resample_scores_like_the_images_written_out_that_many_times(seed: int) -> None:
+@pytest.mark.parametrize("seed, rank", [(0, "object"), (1, "object"), (2, "object"), (0, "pair"), (1, "pair")])
+def test_a_resample_scores_like_the_images_written_out_that_many_times(seed: int, rank: str) -> None:
     rng = np.random.default_rng(seed)
     data, preds = random_scenes(rng, 12)
-    judged = judge(data, preds)
+    judged = judge(data, preds, rank=rank)
     ones = resampled_metrics(judged, np.ones(12, np.int64))
-    plain = score(data, preds)
+    plain = score(data, preds, rank=rank)
     for name in METRICS:
         assert ones[name] == pytest.approx(getattr(plain, name))
     counts = rng.integers(0, 4, 12)
     counts[0] = max(counts[0], 1)
-    again = score(*duplicated(data, preds, counts))
+    again = score(*duplicated(data, preds, counts), rank=rank)
     resampled = resampled_metrics(judged, counts)
     for name in METRICS:
         assert resampled[name] == pytest.approx(getattr(again, name)), name
@@ -94,6 +94,14 @@ def test_a_file_against_itself_differs_by_nothing_and_against_ground_truth_loses
     assert 0 < better["map_grasp"].low <= better["map_grasp"].difference <= better["map_grasp"].high
     assert better["map_grasp"].b_better == 1.0
     assert paired_bootstrap(noisy, truth, resamples=200, seed=1) == better  # deterministic given the seed
+
+
+def test_ranking_pairs_moves_map_with_grasp_only() -> None:
+    data, preds = random_scenes(np.random.default_rng(5), 40)
+    by_object, by_pair = score(data, preds), score(data, preds, rank="pair")
+    assert by_pair.map_grasp != by_object.map_grasp  # the grasp scores vary, so the order does
+    assert by_pair.map_object == by_object.map_object and by_pair.grasp_accuracy == by_object.grasp_accuracy
+    assert by_object.to_dict()["map_grasp_rank"] == "object" and by_pair.to_dict()["map_grasp_rank"] == "pair"
 
 
 def test_grasp_only_files_compare_grasp_accuracy_only() -> None:
@@ -127,8 +135,12 @@ def test_cli_compare_json_table_and_errors(tmp_path: Path, capsys: pytest.Captur
     assert result["images"] == 3 and result["resamples"] == 30
     assert result["metrics"]["map_grasp"]["b"] == 1.0 and result["metrics"]["map_grasp"]["a"] < 1.0
     assert set(result["metrics"]["map_grasp"]) == {"a", "b", "difference", "low", "high", "b_better"}
+    assert result["map_grasp_rank"] == "object"
     code, out, _ = compare(capsys, *args, "--split", "test", "--resamples", "10")
     assert code == 0 and "2 images, 10 draws" in out and "map_grasp" in out
+    code, out, _ = compare(capsys, *args, "--resamples", "10", "--rank", "pair", "--json")
+    assert code == 0 and json.loads(out)["map_grasp_rank"] == "pair"
+    assert json.loads(out)["metrics"]["map_grasp"]["b"] == 1.0
     code, out, err = compare(capsys, *args, "--resamples", "0")
     assert code == 2 and out == "" and "--resamples must be at least 1" in err
     (tmp_path / "c.json").write_text('{"images": [{"image": "99999", "detections": []}]}')

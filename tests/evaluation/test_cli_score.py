@@ -80,8 +80,11 @@ def test_vmrd_ground_truth_scores_one(tmp_path: Path, capsys: pytest.CaptureFixt
     data = vmrd_folder(tmp_path / "vmrd")
     preds = gt_predictions(data, "vmrd", tmp_path / "p.json", with_objects=True)
     result = score_json(capsys, "--data", str(data), "--format", "vmrd", "--predictions", str(preds))
-    assert list(result) == ["grasp_accuracy", "map_grasp", "map_object", "found_grasp_accuracy", "per_class",
-                            "per_image", "images"]
+    assert list(result) == ["grasp_accuracy", "map_grasp", "map_object", "map_grasp_rank", "found_grasp_accuracy",
+                            "per_class", "per_image", "images"]
+    assert result["map_grasp_rank"] == "object"
+    paired = score_json(capsys, "--data", str(data), "--format", "vmrd", "--predictions", str(preds), "--rank", "pair")
+    assert paired["map_grasp_rank"] == "pair" and paired["map_grasp"] == 1.0
     assert result["map_grasp"] == 1.0 and result["map_object"] == 1.0 and result["images"] == 3
     assert result["per_class"] == {"box": {"ap": 1.0, "ap_grasp": None}, "cup": {"ap": 1.0, "ap_grasp": 1.0},
                                    "mug": {"ap": 1.0, "ap_grasp": 1.0}}
@@ -154,3 +157,10 @@ def test_unknown_split_gives_exit_2(tmp_path: Path, capsys: pytest.CaptureFixtur
     preds = gt_predictions(data, "vmrd", tmp_path / "p.json", with_objects=True)
     code = main(["score", "--data", str(data), "--format", "vmrd", "--predictions", str(preds), "--split", "nope"])
     assert code == 2 and "unknown split 'nope'" in capsys.readouterr().err
+
+
+def test_rank_choices_are_the_metrics_rankings() -> None:
+    from roigd.cli.args import RANK_CHOICES
+    from roigd.evaluation.metrics import RANKINGS
+
+    assert RANK_CHOICES == RANKINGS

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from roigd.evaluation.metrics import (
+    RANKINGS,
     Detections,
     GroundTruth,
     accuracy,
@@ -309,3 +310,50 @@ def test_found_grasp_accuracy_counts_found_graspable_objects_only() -> None:
     assert result.n_found == 3
     assert result.found_grasp_accuracy == pytest.approx(1 / 3)
     assert np.isnan(evaluate_detections(dets([]), t, n_classes=3).found_grasp_accuracy)
+
+
+# -- ranking pairs ---------------------------------------------------------------
+
+def with_grasp_scores(d: Detections, grasp_scores: list[float]) -> Detections:
+    return Detections(boxes=d.boxes, labels=d.labels, scores=d.scores, top_grasps=d.top_grasps, image=d.image,
+                      top_grasp_scores=grasp_scores)
+
+
+def test_pair_ranking_puts_a_likely_wrong_grasp_last_and_leaves_object_map() -> None:
+    t = truth([(MUG, box(0, 0), True), (MUG, box(100, 0), True)])
+    d = with_grasp_scores(dets([(MUG, 0.9, box(0, 0), False), (MUG, 0.8, box(100, 0), True)]), [0.2, 0.9])
+    by_object = evaluate_detections(d, t, n_classes=1)
+    by_pair = evaluate_detections(d, t, n_classes=1, rank="pair")
+    # Object order FP, TP: precision 1/2 at recall 1/2 -> 1/4. Pair order (0.72, 0.18) TP, FP: 1/2.
+    assert by_object.map_grasp == pytest.approx(0.25)
+    assert by_pair.map_grasp == pytest.approx(0.5)
+    assert by_object.map_object == by_pair.map_object == 1.0
+    assert by_object.found_grasp_accuracy == by_pair.found_grasp_accuracy == 0.5
+
+
+def test_pair_ranking_lets_the_duplicate_with_the_surer_grasp_take_the_object() -> None:
+    t = truth([(MUG, box(0, 0), True)])
+    d = with_grasp_scores(dets([(MUG, 0.9, box(0, 0), False), (MUG, 0.8, box(1, 0), True)]), [0.1, 0.9])
+    by_object = judge_detections(d, t)
+    by_pair = judge_detections(d, t, rank="pair")
+    assert by_object.object_tp.tolist() == by_pair.object_tp.tolist() == [True, False]
+    assert by_object.grasp_tp.tolist() == [False, False] and by_pair.grasp_tp.tolist() == [False, True]
+    assert by_pair.grasp_first.tolist() == [False, True]
+    np.testing.assert_allclose(by_pair.grasp_scores, [0.09, 0.72])
+    assert evaluate_detections(d, t, n_classes=1).map_grasp == 0.0
+    result = evaluate_detections(d, t, n_classes=1, rank="pair")
+    assert result.map_grasp == 1.0 and result.map_object == 1.0 and result.found_grasp_accuracy == 1.0
+
+
+def test_without_grasp_scores_both_rankings_agree_and_a_bad_ranking_is_refused() -> None:
+    t = truth([(MUG, box(0, 0), True), (MUG, box(100, 0), True), (CUP, box(0, 100), True)])
+    d = dets([(MUG, 0.9, box(0, 0), False), (MUG, 0.8, box(100, 0), True), (CUP, 0.7, box(0, 100), True),
+              (CUP, 0.6, box(1, 100), True)])
+    results = [evaluate_detections(d, t, n_classes=2, rank=rank) for rank in RANKINGS]
+    np.testing.assert_array_equal(results[0].ap_grasp, results[1].ap_grasp)
+    assert results[0].map_grasp == results[1].map_grasp == pytest.approx((0.25 + 1.0) / 2)
+    assert results[0].found_grasp_accuracy == results[1].found_grasp_accuracy == pytest.approx(2 / 3)
+    with pytest.raises(ValueError, match="rank must be one of object, pair"):
+        d.ranking_scores("grasp")
+    with pytest.raises(ValueError, match="top_grasp_scores"):
+        with_grasp_scores(d, [0.5])

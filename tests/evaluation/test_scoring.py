@@ -95,8 +95,8 @@ def test_scene_ground_truth_scores_one_and_no_grasp_class_is_null() -> None:
     data = scene_set()
     preds = {i: ground_truth_predictions(data.load_annotation(i)) for i in data.ids}
     result = score(data, preds).to_dict()
-    assert list(result) == ["grasp_accuracy", "map_grasp", "map_object", "found_grasp_accuracy", "per_class",
-                            "per_image", "images"]
+    assert list(result) == ["grasp_accuracy", "map_grasp", "map_object", "map_grasp_rank", "found_grasp_accuracy",
+                            "per_class", "per_image", "images"]
     assert result["map_grasp"] == 1.0 and result["map_object"] == 1.0 and result["grasp_accuracy"] == 1.0
     assert result["found_grasp_accuracy"] == 1.0
     assert result["per_class"]["mug"] == {"ap": 1.0, "ap_grasp": 1.0}

@@ -1,4 +1,5 @@
-"""Options several commands share, spelled once: ``--data`` / ``--format`` and ``--checkpoint``.
+"""Options several commands share, spelled once: ``--data`` / ``--format``, ``--checkpoint``,
+``--min-grasp-height`` and ``--rank``.
 
 Imports no torch (parsers are built before any command runs).
 """
@@ -34,3 +35,15 @@ def add_reach_arg(parser: argparse.ArgumentParser) -> None:
                         help="pass over grasps whose centre lies less than M metres above the table, read from "
                              "the depth image (then needed), e.g. 0.006 for the synthetic gripper; "
                              "default: off, as in the paper")
+
+
+RANK_CHOICES = ("object", "pair")
+"""``--rank``'s choices: :data:`roigd.evaluation.metrics.RANKINGS` (not imported here: it pulls in numpy)."""
+
+
+def add_rank_arg(parser: argparse.ArgumentParser) -> None:
+    """``--rank {object,pair}``: how mAP with grasp ranks the detections (:mod:`roigd.evaluation.metrics`)."""
+    parser.add_argument("--rank", choices=RANK_CHOICES, default="object",
+                        help="how mAP with grasp ranks the detections: object (default, the paper's: by "
+                             "object score) or pair (by object score x top-1 grasp score, the confidence "
+                             "that both are right); object mAP always ranks by object score")

@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from roigd.cli.args import add_data_args
+from roigd.cli.args import add_data_args, add_rank_arg
 from roigd.cli.output import emit_json, format_table, percent
 from roigd.errors import DataError, UsageError
 
@@ -39,6 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--resamples", type=int, default=DEFAULT_RESAMPLES,
                         help=f"bootstrap draws (default {DEFAULT_RESAMPLES})")
     parser.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
+    add_rank_arg(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     parser.set_defaults(func=run)
 
@@ -78,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     annotations += [other_labelling(datasets[0], annotations[0], other, ids, root)
                     for root, other in zip(args.labels, datasets[1:])]
     predictions = {path: read_predictions(path) for path in (args.a, args.b)}
-    judged = [[judge(dataset, predictions[path], split_ids, source=path, annotations=notes)
+    judged = [[judge(dataset, predictions[path], split_ids, source=path, annotations=notes, rank=args.rank)
                for dataset, notes in zip(datasets, annotations)] for path in (args.a, args.b)]
     bar = tqdm(total=args.resamples, desc="bootstrap", unit="draw", file=sys.stderr, disable=None)
     result = paired_bootstrap(*judged, resamples=args.resamples, seed=args.seed, progress=bar.update)
@@ -86,11 +87,13 @@ def run(args: argparse.Namespace) -> int:
     images = judged[0][0].images
     if args.json:
         emit_json({"a": str(args.a), "b": str(args.b), "images": images, "labellings": len(datasets),
+                   "map_grasp_rank": args.rank,
                    "resamples": args.resamples, "metrics": {name: d.to_dict() for name, d in result.items()}})
         return 0
     rows = [[name, d.a, d.b, d.difference, f"{d.low:+.4f} .. {d.high:+.4f}", percent(d.b_better)]
             for name, d in result.items()]
     labellings = f", the mean over {len(datasets)} labellings" if args.labels else ""
-    print(f"A = {args.a}, B = {args.b}, {images} images{labellings}, {args.resamples} draws")
+    ranked = "" if args.rank == "object" else ", mAP with grasp ranking pairs by object x grasp score"
+    print(f"A = {args.a}, B = {args.b}, {images} images{labellings}, {args.resamples} draws{ranked}")
     print(format_table(["metric", "A", "B", "B - A", "95% of draws", "draws with B ahead"], rows))
     return 0

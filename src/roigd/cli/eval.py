@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from roigd.cli.args import add_checkpoint_arg, add_data_args, add_reach_arg
+from roigd.cli.args import add_checkpoint_arg, add_data_args, add_rank_arg, add_reach_arg
 from roigd.cli.output import emit_json
 from roigd.cli.score import format_result
 from roigd.data.registry import open_dataset
@@ -27,6 +27,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--batch-size", type=int, default=1, help="images per forward pass (default: 1)")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device (default: cpu)")
     add_reach_arg(parser)
+    add_rank_arg(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     parser.set_defaults(func=run)
 
@@ -37,7 +38,8 @@ def run(args: argparse.Namespace) -> int:
     dataset = open_dataset(args.data, args.format, split=None)
     split = args.split or DEFAULT_EVAL_SPLIT.get(args.format, "all")
     request = EvalRequest(checkpoint=args.checkpoint, split=split, predictions_path=args.predictions,
-                          batch_size=args.batch_size, device=args.device, min_grasp_height=args.min_grasp_height)
+                          batch_size=args.batch_size, device=args.device, min_grasp_height=args.min_grasp_height,
+                          rank=args.rank)
     result = evaluate(dataset, request)
     if args.json:
         emit_json(result.score.to_dict())

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from roigd.cli.args import add_data_args
+from roigd.cli.args import add_data_args, add_rank_arg
 from roigd.cli.output import emit_json, format_table, percent
 from roigd.data.registry import open_dataset
 from roigd.evaluation.affiliation import Affiliation
@@ -22,6 +22,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_data_args(parser)
     parser.add_argument("--predictions", required=True, type=Path, help="predictions JSON file")
     parser.add_argument("--split", help="score only this split of the data set (e.g. test)")
+    add_rank_arg(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     parser.set_defaults(func=run)
 
@@ -32,7 +33,8 @@ def _headline_rows(result: ScoreResult) -> list[list[object]]:
     rows: list[list[object]] = [["grasp accuracy (top-1)", result.grasp_accuracy, f"{right}/{judged} images"]]
     if result.multi_object:
         with_grasps = sum(c.n_gt_grasp > 0 for c in result.per_class.values())
-        rows.append(["mAP with grasp", result.map_grasp, f"{with_grasps} classes"])
+        ranked = "" if result.rank == "object" else ", pairs ranked by object x grasp score"
+        rows.append(["mAP with grasp", result.map_grasp, f"{with_grasps} classes{ranked}"])
         rows.append(["object mAP", result.map_object, f"{len(result.per_class)} classes"])
         rows.append(["grasp accuracy of found objects", result.found_grasp_accuracy,
                      f"{result.found} objects with grasps found"])
@@ -65,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     predictions = read_predictions(args.predictions)
     dataset = open_dataset(args.data, args.format, split=None)
     split_ids = dataset.split_ids(args.split) if args.split else None
-    result = score(dataset, predictions, split_ids, source=args.predictions, progress=True)
+    result = score(dataset, predictions, split_ids, source=args.predictions, progress=True, rank=args.rank)
     if args.json:
         emit_json(result.to_dict())
     else:

@@ -35,6 +35,14 @@ differences from the authors' code (``docs/method.md``):
    later duplicate on the same object is a false positive (their code lets the
    duplicate take the object if its grasp is right).
 
+mAP with grasp ranks the detections by their object score, as the paper and
+the authors' code do (``rank="object"``). With ``rank="pair"`` it ranks each
+detection, with its top-1 grasp, by object score x that grasp's score: the
+confidence that both the object and its grasp are right (a probability when
+both scores are calibrated). Matching for mAP with grasp then takes the
+detections in that order too (the first on an object is its true positive
+or its false positive); object mAP always ranks by the object score.
+
 Objects with no ground-truth grasp are left out of mAP with grasp like VOC
 "difficult" objects: they are not counted in the class's ground truth, and a
 detection whose best-IoU object (IoU > 0.5) is one of them counts neither as a
@@ -64,6 +72,8 @@ from roigd.geometry import (
 )
 
 BOX_IOU_THRESHOLD = 0.5
+RANKINGS = ("object", "pair")
+"""How mAP with grasp ranks detections (module doc): by object score, or by object score x top-1 grasp score."""
 
 
 def accuracy(correct: Iterable[bool]) -> float:
@@ -224,7 +234,10 @@ class Detections:
 
     boxes: (D, 4); labels: (D,) int64 class ids; scores: (D,); top_grasps:
     (D, 5) each detection's best grasp, a row of NaN where it has none;
-    image: (D,) int64 image number (all 0 if left out: one image).
+    image: (D,) int64 image number (all 0 if left out: one image);
+    top_grasp_scores: (D,) the top grasps' scores in [0, 1], 0 where a
+    detection has none (all 1 if left out: ranking by pairs is then ranking
+    by objects).
     """
 
     boxes: np.ndarray
@@ -232,6 +245,7 @@ class Detections:
     scores: np.ndarray
     top_grasps: np.ndarray
     image: np.ndarray | None = None
+    top_grasp_scores: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         boxes = np.asarray(self.boxes, dtype=np.float64).reshape(-1, 4)
@@ -240,9 +254,18 @@ class Detections:
         object.__setattr__(self, "scores", np.asarray(self.scores, dtype=np.float64).reshape(-1))
         object.__setattr__(self, "top_grasps", np.asarray(self.top_grasps, dtype=np.float64).reshape(-1, 5))
         object.__setattr__(self, "image", _ints(self.image, boxes.shape[0]))
+        grasp_scores = np.ones(boxes.shape[0]) if self.top_grasp_scores is None else self.top_grasp_scores
+        object.__setattr__(self, "top_grasp_scores", np.asarray(grasp_scores, dtype=np.float64).reshape(-1))
         if not (self.labels.shape[0] == self.scores.shape[0] == self.top_grasps.shape[0]
-                == self.image.shape[0] == boxes.shape[0]):
-            raise ValueError("Detections: boxes, labels, scores, top_grasps and image differ in length")
+                == self.image.shape[0] == self.top_grasp_scores.shape[0] == boxes.shape[0]):
+            raise ValueError("Detections: boxes, labels, scores, top_grasps, top_grasp_scores and image "
+                             "differ in length")
+
+    def ranking_scores(self, rank: str) -> np.ndarray:
+        """(D,) the scores mAP with grasp ranks by (:data:`RANKINGS`; ValueError for another)."""
+        if rank not in RANKINGS:
+            raise ValueError(f"rank must be one of {', '.join(RANKINGS)}, got {rank!r}")
+        return self.scores if rank == "object" else self.scores * self.top_grasp_scores
 
 
 @dataclass(frozen=True)
@@ -260,9 +283,12 @@ class DetectionMatch:
     first: np.ndarray
 
 
-def match_detections(dets: Detections, truth: GroundTruth,
-                     iou_threshold: float = BOX_IOU_THRESHOLD) -> DetectionMatch:
-    """Greedy VOC matching of detections to objects of the same image and class (see module doc)."""
+def match_detections(dets: Detections, truth: GroundTruth, iou_threshold: float = BOX_IOU_THRESHOLD,
+                     scores: np.ndarray | None = None) -> DetectionMatch:
+    """Greedy VOC matching of detections to objects of the same image and class (see module doc).
+
+    scores: (D,) the order in which detections take their objects (default: ``dets.scores``).
+    """
     pairs = _group_pairs(dets.image, truth.image)
     pairs = pairs[dets.labels[pairs.query] == truth.labels[pairs.truth]]
     iou = paired_box_iou(dets.boxes[pairs.query], truth.boxes[pairs.truth])
@@ -272,7 +298,7 @@ def match_detections(dets: Detections, truth: GroundTruth,
     best = best[iou[best] > iou_threshold]
     gt_index = np.full(dets.boxes.shape[0], -1, dtype=np.int64)
     gt_index[pairs.query[best]] = pairs.truth[best]
-    order = np.argsort(-dets.scores, kind="stable")
+    order = np.argsort(-(dets.scores if scores is None else scores), kind="stable")
     ranked = order[gt_index[order] >= 0]
     _, first_pos = np.unique(gt_index[ranked], return_index=True)
     first = np.zeros(gt_index.shape[0], dtype=bool)
@@ -288,23 +314,35 @@ class Judgement:
     grasp_tp: (D,) true positive for mAP with grasp.
     grasp_counted: (D,) False for detections on an object without grasps,
         which mAP with grasp ignores.
+    grasp_first: (D,) the first detection on its object in mAP with grasp's
+        order (``object_tp`` when that order is the object score's).
+    grasp_scores: (D,) the scores mAP with grasp ranks by
+        (:meth:`Detections.ranking_scores`).
     """
 
     object_tp: np.ndarray
     grasp_tp: np.ndarray
     grasp_counted: np.ndarray
+    grasp_first: np.ndarray
+    grasp_scores: np.ndarray
 
 
-def judge_detections(dets: Detections, truth: GroundTruth,
-                     iou_threshold: float = BOX_IOU_THRESHOLD) -> Judgement:
-    """Match detections and judge each true positive's top-1 grasp against its object's grasps."""
+def judge_detections(dets: Detections, truth: GroundTruth, iou_threshold: float = BOX_IOU_THRESHOLD,
+                     rank: str = "object") -> Judgement:
+    """Match detections and judge each true positive's top-1 grasp against its object's grasps.
+
+    rank: mAP with grasp's order (:data:`RANKINGS`, module doc).
+    """
+    grasp_scores = dets.ranking_scores(rank)
     match = match_detections(dets, truth, iou_threshold)
-    matched = match.gt_index >= 0
+    grasp_match = match if rank == "object" else match_detections(dets, truth, iou_threshold, grasp_scores)
+    matched = match.gt_index >= 0  # the best-IoU object of a detection does not depend on the order
     no_grasp_object = np.zeros_like(matched)
     no_grasp_object[matched] = ~truth.has_grasps[match.gt_index[matched]]
-    owner = np.where(match.first & ~no_grasp_object, match.gt_index, -1)
+    owner = np.where(grasp_match.first & ~no_grasp_object, match.gt_index, -1)
     grasp_ok = grouped_rectangle_metric(dets.top_grasps, owner, truth.grasps, truth.grasp_owner)
-    return Judgement(object_tp=match.first, grasp_tp=match.first & grasp_ok, grasp_counted=~no_grasp_object)
+    return Judgement(object_tp=match.first, grasp_tp=grasp_match.first & grasp_ok, grasp_counted=~no_grasp_object,
+                     grasp_first=grasp_match.first, grasp_scores=grasp_scores)
 
 
 @dataclass(frozen=True)
@@ -316,7 +354,7 @@ class DetectionEvaluation:
     objects with at least one grasp. map_object, map_grasp: means over the
     classes with n_gt > 0 (n_gt_grasp > 0); NaN if there is none.
     found_grasp_accuracy: of the objects with grasps that a detection found
-    (its true positive), the share whose top-1 grasp is right: the grasps'
+    (its first detection in mAP with grasp's order), the share whose top-1 grasp is right: the grasps'
     part of mAP with grasp, apart from the detector's; NaN if none was found.
     n_found: the number of such objects.
     """
@@ -343,15 +381,16 @@ def _check_labels(labels: np.ndarray, n_classes: int) -> np.ndarray:
 
 
 def evaluate_detections(dets: Detections, truth: GroundTruth, n_classes: int,
-                        iou_threshold: float = BOX_IOU_THRESHOLD) -> DetectionEvaluation:
+                        iou_threshold: float = BOX_IOU_THRESHOLD, rank: str = "object") -> DetectionEvaluation:
     """Object mAP and mAP with grasp of ``dets`` against ``truth`` (see module doc).
 
     ``truth`` must hold every image scored (all ground truth counts); images
-    without detections simply have no rows in ``dets``.
+    without detections simply have no rows in ``dets``. rank: mAP with
+    grasp's order (:data:`RANKINGS`).
     """
     _check_labels(dets.labels, n_classes)
     _check_labels(truth.labels, n_classes)
-    return summarize_judgement(dets, truth, judge_detections(dets, truth, iou_threshold), n_classes)
+    return summarize_judgement(dets, truth, judge_detections(dets, truth, iou_threshold, rank), n_classes)
 
 
 def summarize_judgement(dets: Detections, truth: GroundTruth, judged: Judgement, n_classes: int,
@@ -381,8 +420,8 @@ def summarize_judgement(dets: Detections, truth: GroundTruth, judged: Judgement,
         rows = counted(idx)
         ap[c] = average_precision(dets.scores[rows], judged.object_tp[rows], int(n_gt[c]))
         kept = counted(idx[judged.grasp_counted[idx]])
-        ap_grasp[c] = average_precision(dets.scores[kept], judged.grasp_tp[kept], int(n_gt_grasp[c]))
-    found = counted(np.nonzero(judged.object_tp & judged.grasp_counted)[0])
+        ap_grasp[c] = average_precision(judged.grasp_scores[kept], judged.grasp_tp[kept], int(n_gt_grasp[c]))
+    found = counted(np.nonzero(judged.grasp_first & judged.grasp_counted)[0])
     n_found = int(found.size)
     return DetectionEvaluation(ap=ap, ap_grasp=ap_grasp, n_gt=n_gt, n_gt_grasp=n_gt_grasp,
                                map_object=_nanmean(ap), map_grasp=_nanmean(ap_grasp),

@@ -6,7 +6,10 @@ Two kinds of result (:meth:`ScoreResult.to_dict` holds exactly the keys that app
   sets such as Cornell and Jacquard, or a class-agnostic grasp detector such
   as FCGN on any data set): ``grasp_accuracy``, ``per_image``, ``images``.
 - Otherwise (predictions with labels and boxes): ``grasp_accuracy``,
-  ``map_grasp``, ``map_object``, ``found_grasp_accuracy`` (of the objects with
+  ``map_grasp``, ``map_object``, ``map_grasp_rank`` (how mAP with grasp
+  ranked the detections: ``object``, the paper's, or ``pair``, by object score
+  x top-1 grasp score; :mod:`roigd.evaluation.metrics`),
+  ``found_grasp_accuracy`` (of the objects with
   grasps that were found, the share whose top-1 grasp is right: the grasps'
   part of mAP with grasp), ``per_class``, ``per_image``, ``images``, and on
   data sets with instance masks ``affiliation`` (on whose pixels the found
@@ -41,10 +44,11 @@ import numpy as np
 from tqdm import tqdm
 
 from roigd.data.base import GraspDataset
-from roigd.errors import DataError
+from roigd.errors import DataError, UsageError
 from roigd.evaluation.affiliation import Affiliation, image_tallies, summarize_tallies
 from roigd.evaluation.bootstrap import JudgedImages
 from roigd.evaluation.metrics import (
+    RANKINGS,
     Detections,
     GroundTruth,
     accuracy,
@@ -82,6 +86,8 @@ class ScoreResult:
     affiliation: where the found objects' top-1 grasps lie, by the instance
         masks (:mod:`roigd.evaluation.affiliation`); None without masks and
         for single-object scoring.
+    rank: how mAP with grasp, ``found_grasp_accuracy`` and ``affiliation``
+        ranked the detections (:data:`roigd.evaluation.metrics.RANKINGS`).
     """
 
     grasp_accuracy: float
@@ -93,6 +99,7 @@ class ScoreResult:
     found_grasp_accuracy: float | None = None
     found: int | None = None
     affiliation: Affiliation | None = None
+    rank: str = "object"
 
     @property
     def multi_object(self) -> bool:
@@ -104,6 +111,7 @@ class ScoreResult:
         if self.per_class is not None:
             out["map_grasp"] = self.map_grasp
             out["map_object"] = self.map_object
+            out["map_grasp_rank"] = self.rank
             out["found_grasp_accuracy"] = self.found_grasp_accuracy
             out["per_class"] = {name: {"ap": c.ap, "ap_grasp": c.ap_grasp} for name, c in self.per_class.items()}
             if self.affiliation is not None:
@@ -111,6 +119,12 @@ class ScoreResult:
         out["per_image"] = dict(self.per_image)
         out["images"] = self.images
         return out
+
+
+def check_ranking(rank: str) -> None:
+    """UsageError unless ``rank`` is one of :data:`roigd.evaluation.metrics.RANKINGS`."""
+    if rank not in RANKINGS:
+        raise UsageError(f"ranking must be one of {', '.join(RANKINGS)}, got {rank!r}")
 
 
 def has_label_or_box(predictions: Mapping[str, ImagePredictions]) -> bool:
@@ -172,7 +186,8 @@ def _detections(ids: Sequence[str], predictions: Mapping[str, ImagePredictions],
         labels=[class_ids[d.label] for _, d in rows],
         scores=[d.score for _, d in rows],
         top_grasps=np.array([nan_grasp if d.top_grasp is None else d.top_grasp for _, d in rows]).reshape(-1, 5),
-        image=[number for number, _ in rows])
+        image=[number for number, _ in rows],
+        top_grasp_scores=[float(d.grasp_scores[0]) if d.grasp_scores.shape[0] else 0.0 for _, d in rows])
 
 
 def _class_ids(annotations: Sequence[Annotation], predictions: Mapping[str, ImagePredictions]) -> dict[str, int]:
@@ -204,10 +219,10 @@ def _objects(annotations: Sequence[Annotation], ids: Sequence[str], predictions:
 
 def _object_scores(annotations: Sequence[Annotation], ids: Sequence[str],
                    predictions: Mapping[str, ImagePredictions],
-                   source: str | Path | None) -> dict[str, Any]:
+                   source: str | Path | None, rank: str) -> dict[str, Any]:
     """The multi-object fields of ScoreResult."""
     dets, truth, class_ids = _objects(annotations, ids, predictions, source)
-    result = evaluate_detections(dets, truth, n_classes=len(class_ids))
+    result = evaluate_detections(dets, truth, n_classes=len(class_ids), rank=rank)
     per_class = {name: ClassScore(ap=float(result.ap[c]), ap_grasp=float(result.ap_grasp[c]),
                                   n_gt=int(result.n_gt[c]), n_gt_grasp=int(result.n_gt_grasp[c]))
                  for name, c in sorted(class_ids.items()) if result.n_gt[c] > 0}
@@ -230,14 +245,16 @@ class FoundObject:
 
 
 def found_objects(annotations: Sequence[Annotation], ids: Sequence[str],
-                  predictions: Mapping[str, ImagePredictions]) -> list[FoundObject]:
-    """The found objects of the images ``ids`` (annotations in the same order), matched as mAP matches.
+                  predictions: Mapping[str, ImagePredictions], rank: str = "object") -> list[FoundObject]:
+    """The found objects of the images ``ids`` (annotations in the same order), matched as mAP with
+    grasp matches with ranking ``rank`` (each object's first detection in that order).
 
     Needs labels and boxes on every detection (DataError otherwise).
     """
     class_ids = _class_ids(annotations, predictions)
     truth = _ground_truth(annotations, class_ids)
-    match = match_detections(_detections(ids, predictions, class_ids, None), truth)
+    dets = _detections(ids, predictions, class_ids, None)
+    match = match_detections(dets, truth, scores=dets.ranking_scores(rank))
     rows = _detection_rows(ids, predictions)
     first_row = np.searchsorted(truth.image, np.arange(len(ids)))
     by_owner = np.argsort(truth.grasp_owner, kind="stable")  # each object's grasps in file order
@@ -254,12 +271,12 @@ def found_objects(annotations: Sequence[Annotation], ids: Sequence[str],
 
 
 def _affiliation_tallies(dataset: GraspDataset, annotations: Sequence[Annotation], ids: Sequence[str],
-                         predictions: Mapping[str, ImagePredictions]) -> np.ndarray | None:
+                         predictions: Mapping[str, ImagePredictions], rank: str) -> np.ndarray | None:
     """Per-image affiliation tallies (:func:`roigd.evaluation.affiliation.image_tallies`) on a data
     set with instance masks; None (and no work) without them."""
     if not ids or not dataset.has_masks():
         return None
-    return image_tallies(dataset, annotations, ids, found_objects(annotations, ids, predictions))
+    return image_tallies(dataset, annotations, ids, found_objects(annotations, ids, predictions, rank))
 
 
 def read_annotations(dataset: GraspDataset, ids: Sequence[str], progress: bool = False) -> list[Annotation]:
@@ -291,10 +308,11 @@ def _scored_images(dataset: GraspDataset, predictions: Mapping[str, ImagePredict
 
 def score(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
           split_ids: Sequence[str] | None = None, *, source: str | Path | None = None,
-          progress: bool = False) -> ScoreResult:
+          progress: bool = False, rank: str = "object") -> ScoreResult:
     """Score ``predictions`` (image id -> ImagePredictions) on ``dataset``.
 
     split_ids: the images to score (default: all of ``dataset.ids``).
+    rank: how mAP with grasp ranks detections (:data:`roigd.evaluation.metrics.RANKINGS`).
     source: the predictions file, named in errors. progress: a tqdm bar on
     stderr (shown only on a terminal). Reads annotations, and the instance
     masks of images with found objects when the data set has masks (for
@@ -302,31 +320,35 @@ def score(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
     Raises DataError for a predicted image id the data set does not hold,
     and for detections without label or box when objects are scored.
     """
+    check_ranking(rank)
     ids, annotations = _scored_images(dataset, predictions, split_ids, source, progress)
     per_image = _top1(annotations, ids, predictions)
     grasp_accuracy = accuracy(per_image.values())
     if not has_label_or_box(predictions):
         return ScoreResult(grasp_accuracy=grasp_accuracy, per_image=per_image, images=len(ids))
-    tallies = _affiliation_tallies(dataset, annotations, ids, predictions)
-    return ScoreResult(grasp_accuracy=grasp_accuracy, per_image=per_image, images=len(ids),
-                       **_object_scores(annotations, ids, predictions, source),
+    tallies = _affiliation_tallies(dataset, annotations, ids, predictions, rank)
+    return ScoreResult(grasp_accuracy=grasp_accuracy, per_image=per_image, images=len(ids), rank=rank,
+                       **_object_scores(annotations, ids, predictions, source, rank),
                        affiliation=None if tallies is None else summarize_tallies(tallies))
 
 
 def judge(dataset: GraspDataset, predictions: Mapping[str, ImagePredictions],
           split_ids: Sequence[str] | None = None, *, source: str | Path | None = None,
-          progress: bool = False, annotations: Sequence[Annotation] | None = None) -> JudgedImages:
+          progress: bool = False, annotations: Sequence[Annotation] | None = None,
+          rank: str = "object") -> JudgedImages:
     """Every detection and every image's top-1 grasp of ``predictions`` judged once, for
-    :func:`roigd.evaluation.bootstrap.paired_bootstrap` (same checks and rules as :func:`score`).
+    :func:`roigd.evaluation.bootstrap.paired_bootstrap` (same checks and rules as :func:`score`;
+    rank: mAP with grasp's order, as there).
 
     annotations: the scored images' annotations in order, when the caller has read them (one
     :func:`read_annotations` for several predictions files judged on one data set); None: read here.
     """
+    check_ranking(rank)
     ids, annotations = _scored_images(dataset, predictions, split_ids, source, progress, annotations)
     per_image = _top1(annotations, ids, predictions)
     top1 = np.array([float(per_image[i]) if i in per_image else np.nan for i in ids])
     if not has_label_or_box(predictions):
         return JudgedImages(top1)
     dets, truth, class_ids = _objects(annotations, ids, predictions, source)
-    tallies = _affiliation_tallies(dataset, annotations, ids, predictions)
-    return JudgedImages(top1, (dets, truth, judge_detections(dets, truth), len(class_ids)), tallies)
+    tallies = _affiliation_tallies(dataset, annotations, ids, predictions, rank)
+    return JudgedImages(top1, (dets, truth, judge_detections(dets, truth, rank=rank), len(class_ids)), tallies)

@@ -111,6 +111,8 @@ class EvalRequest:
     min_grasp_height: metres, the reach check at inference (the model's
         ``grasp_min_height``, :mod:`roigd.model.reach`; needs depth images);
         None: the checkpoint's setting (off unless it says otherwise).
+    rank: how mAP with grasp ranks the detections
+        (:data:`roigd.evaluation.metrics.RANKINGS`).
     """
 
     checkpoint: str | Path | None = None
@@ -120,6 +122,7 @@ class EvalRequest:
     device: str = "cpu"
     progress: bool = True
     min_grasp_height: float | None = None
+    rank: str = "object"
 
 
 def class_agnostic(predictions: list[ImagePredictions]) -> list[ImagePredictions]:
@@ -148,7 +151,7 @@ def evaluate_loaded(loaded: LoadedModel, dataset: GraspDataset, split_ids: Seque
     if request.predictions_path is not None:
         write_predictions(request.predictions_path, predictions)
     by_id = {p.image_id: p for p in predictions}
-    result = score(dataset, by_id, split_ids, source=request.predictions_path)
+    result = score(dataset, by_id, split_ids, source=request.predictions_path, rank=request.rank)
     return EvalResult(predictions=predictions, score=result, model_kind=loaded.kind, step=loaded.step)
 
 
