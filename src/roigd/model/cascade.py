@@ -9,7 +9,8 @@ the paper) ``grasps`` (N, K, 5) are the K = min(``grasp_top_k``, M) closest
 such grasps, best-scored first, so the top grasp is the best-scored of the
 nearby ones. With no grasp above the threshold K is 0. With the reach check
 (``grasp_min_height``, :mod:`roigd.model.reach`) the candidates are FCGN's
-reachable grasps above the threshold.
+reachable grasps above the threshold; a ``candidate_filter`` given to the
+forward call (e.g. :mod:`roigd.robot.finger_room`'s check) narrows them further.
 
 Shape shorthand: N objects, M candidate grasps of an image, K grasps kept.
 
@@ -19,6 +20,8 @@ prefixed ``det_`` and FCGN's prefixed ``fcgn_``; their sum is the total.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import Tensor, nn
 
@@ -26,6 +29,9 @@ from roigd.model.config import ModelConfig
 from roigd.model.faster_rcnn import FasterRCNNDetector
 from roigd.model.fcgn import FCGN
 from roigd.model.reach import reachable_candidates
+
+CandidateFilter = Callable[[int, Tensor, Tensor], tuple[Tensor, Tensor]]
+"""(image number in the batch, candidates (M, 5), scores (M,)) -> the candidates to assign from."""
 
 
 class Cascade(nn.Module):
@@ -40,8 +46,13 @@ class Cascade(nn.Module):
         self.detector = FasterRCNNDetector(num_classes, config, load_weights)
         self.grasper = FCGN(num_classes, config, load_weights)
 
-    def forward(self, images: list[Tensor], targets: list[dict[str, Tensor]] | None = None):
-        """Prefixed losses of both parts (training) or detections with assigned grasps (eval)."""
+    def forward(self, images: list[Tensor], targets: list[dict[str, Tensor]] | None = None,
+                candidate_filter: CandidateFilter | None = None):
+        """Prefixed losses of both parts (training) or detections with assigned grasps (eval).
+
+        candidate_filter (eval only): applied to each image's candidates after the reach check,
+        before the assignment (module docstring).
+        """
         if self.training:
             det = self.detector(images, targets)
             fcgn = self.grasper(images, targets)
@@ -49,8 +60,10 @@ class Cascade(nn.Module):
         detections = self.detector(images)
         candidates = self.grasper.all_grasps(images, score_thresh=self.config.cascade_grasp_thresh)
         out = []
-        for det, found, image in zip(detections, candidates, images):
+        for i, (det, found, image) in enumerate(zip(detections, candidates, images)):
             grasps, scores = reachable_candidates(found.grasps, found.scores, image, self.config)
+            if candidate_filter is not None:
+                grasps, scores = candidate_filter(i, grasps, scores)
             out.append(attach_closest_grasps(det, grasps, scores, self.config))
         return out
 

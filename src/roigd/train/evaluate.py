@@ -24,6 +24,8 @@ from roigd.data.torch_dataset import GraspTorchDataset, LabelMap, collate
 from roigd.errors import UsageError
 from roigd.evaluation.predictions import Detection, ImagePredictions, write_predictions
 from roigd.evaluation.scoring import ScoreResult, score
+from roigd.robot.defaults import DEFAULT_OPENING_MARGIN
+from roigd.robot.finger_room import FingerRoom, RoomCheck
 from roigd.train.checkpoint import LoadedModel, load_model
 
 DEFAULT_CHECKPOINT = Path(roigd.__file__).resolve().parent / "weights" / "default.pt"
@@ -72,8 +74,12 @@ def to_image_predictions(output: dict[str, torch.Tensor], image_id: str, label_m
 
 @torch.no_grad()
 def predict(model: nn.Module, dataset: GraspTorchDataset, batch_size: int = 1,
-            device: str | torch.device = "cpu", progress: bool = True, workers: int = 0) -> list[ImagePredictions]:
-    """Predictions of ``model`` (set to eval mode) on every image of ``dataset``, in order."""
+            device: str | torch.device = "cpu", progress: bool = True, workers: int = 0,
+            room: RoomCheck | None = None) -> list[ImagePredictions]:
+    """Predictions of ``model`` (set to eval mode) on every image of ``dataset``, in order.
+
+    room: the finger-room check on the grasps (:mod:`roigd.robot.finger_room`); None: off.
+    """
     was_training = model.training
     model.eval()
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=collate, num_workers=workers)
@@ -81,7 +87,11 @@ def predict(model: nn.Module, dataset: GraspTorchDataset, batch_size: int = 1,
     bar = tqdm(total=len(dataset), desc="predicting", unit="img", file=sys.stderr, disable=not progress,
                leave=False)
     for images, _ in loader:
-        outputs = model([image.to(device) for image in images])
+        images = [image.to(device) for image in images]
+        if room is None:
+            outputs = model(images)
+        else:
+            outputs = room.outputs(model, images, [dataset.image_id(len(out) + k) for k in range(len(images))])
         for output in outputs:
             out.append(to_image_predictions(output, dataset.image_id(len(out)), dataset.label_map))
         bar.update(len(images))
@@ -113,6 +123,9 @@ class EvalRequest:
         None: the checkpoint's setting (off unless it says otherwise).
     rank: how mAP with grasp ranks the detections
         (:data:`roigd.evaluation.metrics.RANKINGS`).
+    max_blockage, opening_margin: metres, the finger-room check on the grasps
+        (:mod:`roigd.robot.finger_room`; needs the scenes' depth and cameras);
+        ``max_blockage`` None: off (``opening_margin`` None: the robot's default).
     """
 
     checkpoint: str | Path | None = None
@@ -123,6 +136,17 @@ class EvalRequest:
     progress: bool = True
     min_grasp_height: float | None = None
     rank: str = "object"
+    max_blockage: float | None = None
+    opening_margin: float | None = None
+
+    def finger_room(self) -> FingerRoom | None:
+        """The finger-room check asked for, or None (UsageError for a margin without the check)."""
+        if self.max_blockage is None:
+            if self.opening_margin is not None:
+                raise UsageError("an opening margin is for the finger-room check: give max_blockage too")
+            return None
+        margin = DEFAULT_OPENING_MARGIN if self.opening_margin is None else self.opening_margin
+        return FingerRoom(max_blockage=self.max_blockage, opening_margin=margin)
 
 
 def class_agnostic(predictions: list[ImagePredictions]) -> list[ImagePredictions]:
@@ -142,10 +166,12 @@ def evaluate_loaded(loaded: LoadedModel, dataset: GraspDataset, split_ids: Seque
     highest-scoring ROI, judged by the rectangle metric.
     """
     part = dataset if split_ids is None else dataset.subset(split_ids)
+    room = request.finger_room()
+    check = None if room is None else RoomCheck(room, part)
     torch_set = GraspTorchDataset(part, loaded.label_map, loaded.config.input_mode, with_targets=False,
                                   keep_depth=loaded.config.needs_depth)
     predictions = predict(loaded.model, torch_set, batch_size=request.batch_size, device=request.device,
-                          progress=request.progress)
+                          progress=request.progress, room=check)
     if dataset.single_object:
         predictions = class_agnostic(predictions)
     if request.predictions_path is not None:

@@ -1,0 +1,135 @@
+"""Room for the fingers at evaluation: the simulated robot's blockage check on a network's grasps.
+
+Beyond the paper; off by default (``roigd eval --max-blockage M``). A grasp
+whose fingers come down on something (a neighbour beside the target, or the
+target itself under a finger) is not held, and the labeller of ``roigd synth``
+never labels one. :func:`roigd.robot.clearance.grasp_blockages` sees that in
+the depth image before any motion; here it chooses among the grasps a network
+proposes, with each image's depth and camera (intrinsics and pose: a
+``roigd synth`` set records them in ``Depth/`` and ``Scenes/<id>.json``):
+
+- ROI-GD and FCGN: each object's free grasps first (best first), the blocked
+  ones after with score 0; an object all or none of whose grasps are blocked
+  keeps them as they were (the rule of :func:`roigd.model.reach.prefer_reachable`);
+- the cascade: each object takes the closest of FCGN's free candidates above
+  the threshold (all of them in an image where none is free), through
+  :class:`roigd.model.cascade.Cascade`'s ``candidate_filter``;
+- Faster R-CNN alone has no grasps and is left as it is.
+
+A grasp is blocked when a surface inside a finger's footprint rises more than
+``max_blockage`` metres above the finger tips' target, the gripper opened
+``opening_margin`` beyond the grasp's width (the robot's defaults, chosen on
+its tuning seeds: :mod:`roigd.robot.defaults`). A grasp without valid depth
+under its rectangle counts as free. The networks do not change.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from roigd.data.base import GraspDataset
+from roigd.errors import DataError, UsageError
+from roigd.model.cascade import Cascade
+from roigd.model.reach import keep_reachable, prefer_reachable
+from roigd.robot.clearance import grasp_blockages
+from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_OPENING_MARGIN
+from roigd.synth.writer import SCENES_DIR, read_scene_record
+
+
+@dataclass(frozen=True)
+class SceneView:
+    """What the check needs of one image: depth (H, W) metres (NaN: missing), intrinsics K (3, 3) and the
+    camera-to-world transform (4, 4) of a world whose z points up from the table."""
+
+    depth: np.ndarray
+    K: np.ndarray
+    cam_to_world: np.ndarray
+
+
+@dataclass(frozen=True)
+class FingerRoom:
+    """The check's settings, metres (module docstring)."""
+
+    max_blockage: float = DEFAULT_MAX_BLOCKAGE
+    opening_margin: float = DEFAULT_OPENING_MARGIN
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.max_blockage) and np.isfinite(self.opening_margin) and self.opening_margin >= 0):
+            raise UsageError(f"finger room: max_blockage must be finite and opening_margin finite and >= 0, "
+                             f"got {self.max_blockage} and {self.opening_margin}")
+
+    def free(self, grasps: Tensor, view: SceneView) -> Tensor:
+        """Bool (...,): which grasps (..., 5), in the view's pixels, leave room for both fingers."""
+        flat = grasps.detach().cpu().double().numpy().reshape(-1, 5)
+        blockage = grasp_blockages(flat, view.depth, view.K, view.cam_to_world, self.opening_margin)
+        return torch.from_numpy(~(blockage > self.max_blockage)).reshape(grasps.shape[:-1]).to(grasps.device)
+
+    def prefer_free(self, output: dict[str, Tensor], view: SceneView) -> dict[str, Tensor]:
+        """One image's eval output (``grasps`` (N, K, 5), ``grasp_scores`` (N, K)) with each object's free
+        grasps first; unchanged without grasps (Faster R-CNN)."""
+        if "grasps" not in output or output["grasps"].numel() == 0:
+            return output
+        grasps, scores = prefer_reachable(output["grasps"], output["grasp_scores"], self.free(output["grasps"], view))
+        return {**output, "grasps": grasps, "grasp_scores": scores}
+
+    def keep_free(self, grasps: Tensor, scores: Tensor, view: SceneView) -> tuple[Tensor, Tensor]:
+        """An image's candidates (M, 5) and scores (M,) without the blocked ones (all when none is free)."""
+        if grasps.shape[0] == 0:
+            return grasps, scores
+        return keep_reachable(grasps, scores, self.free(grasps, view))
+
+
+def check_scene_views(dataset: GraspDataset) -> None:
+    """UsageError unless ``dataset`` has depth images and the scenes' cameras (``Scenes/``)."""
+    root = dataset.root
+    if not (root / "Depth").is_dir() or not (root / SCENES_DIR).is_dir():
+        raise UsageError(f"{root}: the finger-room check (--max-blockage) needs depth images and each scene's "
+                         f"camera (Depth/ and {SCENES_DIR}/, as `roigd synth` writes them)")
+
+
+def scene_view(dataset: GraspDataset, image_id: str) -> SceneView:
+    """The depth and camera of image ``image_id`` (DataError naming the file when either is missing or bad)."""
+    record = read_scene_record(dataset.root, image_id)
+    path = dataset.root / SCENES_DIR / f"{image_id}.json"
+    try:
+        camera = record["camera"]
+        K = np.asarray(camera["K"], dtype=np.float64)
+        cam_to_world = np.asarray(camera["cam_to_world"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError):
+        raise DataError(path, "camera.K and camera.cam_to_world are needed (numbers)") from None
+    finite = np.isfinite(K).all() and np.isfinite(cam_to_world).all()
+    if K.shape != (3, 3) or cam_to_world.shape != (4, 4) or not finite:
+        raise DataError(path, f"camera.K must be 3x3 and camera.cam_to_world 4x4 finite numbers, got "
+                              f"{'x'.join(map(str, K.shape))} and {'x'.join(map(str, cam_to_world.shape))}")
+    depth = dataset.load_sample(image_id).depth
+    if depth is None:
+        raise DataError(dataset.root / "Depth" / f"{image_id}.png", "no depth image for this scene")
+    return SceneView(depth=np.asarray(depth, dtype=np.float64), K=K, cam_to_world=cam_to_world)
+
+
+def run_with_room(model: nn.Module, images: list[Tensor], views: Sequence[SceneView],
+                  room: FingerRoom) -> list[dict[str, Tensor]]:
+    """The eval outputs of ``model`` on ``images`` with the check applied (module docstring)."""
+    if isinstance(model, Cascade):
+        return model(images, candidate_filter=lambda i, grasps, scores: room.keep_free(grasps, scores, views[i]))
+    return [room.prefer_free(output, view) for output, view in zip(model(images), views)]
+
+
+@dataclass(frozen=True)
+class RoomCheck:
+    """The check with the data set whose scenes' depth and cameras it reads (:func:`scene_view`)."""
+
+    room: FingerRoom
+    dataset: GraspDataset
+
+    def __post_init__(self) -> None:
+        check_scene_views(self.dataset)
+
+    def outputs(self, model: nn.Module, images: list[Tensor], image_ids: Sequence[str]) -> list[dict[str, Tensor]]:
+        """Eval outputs of ``model`` on ``images`` (of the data set's ``image_ids``) with the check applied."""
+        return run_with_room(model, images, [scene_view(self.dataset, i) for i in image_ids], self.room)
