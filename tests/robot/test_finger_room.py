@@ -122,7 +122,7 @@ def test_eval_puts_free_grasps_first_and_says_what_it_needs(tmp_path: Path, tiny
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and str(data) in err and "Scenes/" in err
     assert main([*args, "--opening-margin", "0.02"]) == 2
-    assert "max_blockage" in capsys.readouterr().err
+    assert "give --max-blockage too" in capsys.readouterr().err
 
 
 def test_the_request_s_settings_make_the_check() -> None:
