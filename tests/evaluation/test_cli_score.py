@@ -160,7 +160,11 @@ def test_unknown_split_gives_exit_2(tmp_path: Path, capsys: pytest.CaptureFixtur
 
 
 def test_rank_choices_are_the_metrics_rankings() -> None:
-    from roigd.cli.args import RANK_CHOICES
+    import argparse
+
+    from roigd.cli.args import add_rank_arg
     from roigd.evaluation.metrics import RANKINGS
 
-    assert RANK_CHOICES == RANKINGS
+    parser = argparse.ArgumentParser()
+    add_rank_arg(parser)
+    assert tuple(parser._option_string_actions["--rank"].choices) == RANKINGS

@@ -10,6 +10,7 @@ import argparse
 from pathlib import Path
 
 from roigd.data.registry import FORMATS
+from roigd.evaluation.metrics import RANKINGS
 
 DEFAULT_CHECKPOINT_HELP = "checkpoint file (default: the shipped default model)"
 
@@ -37,13 +38,9 @@ def add_reach_arg(parser: argparse.ArgumentParser) -> None:
                              "default: off, as in the paper")
 
 
-RANK_CHOICES = ("object", "pair")
-"""``--rank``'s choices: :data:`roigd.evaluation.metrics.RANKINGS` (not imported here: it pulls in numpy)."""
-
-
 def add_rank_arg(parser: argparse.ArgumentParser) -> None:
     """``--rank {object,pair}``: how mAP with grasp ranks the detections (:mod:`roigd.evaluation.metrics`)."""
-    parser.add_argument("--rank", choices=RANK_CHOICES, default="object",
+    parser.add_argument("--rank", choices=RANKINGS, default="object",
                         help="how mAP with grasp ranks the detections: object (default, the paper's: by "
                              "object score) or pair (by object score x top-1 grasp score, the confidence "
                              "that both are right); object mAP always ranks by object score")

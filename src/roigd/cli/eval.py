@@ -9,7 +9,6 @@ from roigd.cli.args import add_checkpoint_arg, add_data_args, add_rank_arg, add_
 from roigd.cli.output import emit_json
 from roigd.cli.score import format_result
 from roigd.data.registry import open_dataset
-from roigd.errors import UsageError
 from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_OPENING_MARGIN
 
 DEFAULT_EVAL_SPLIT = {"vmrd": "test", "cornell": "iw-0-test", "jacquard": "iw-0-test"}
@@ -46,8 +45,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from roigd.train.evaluate import EvalRequest, evaluate
 
-    if args.opening_margin is not None and args.max_blockage is None:
-        raise UsageError("--opening-margin is for the finger-room check: give --max-blockage too")
     dataset = open_dataset(args.data, args.format, split=None)
     split = args.split or DEFAULT_EVAL_SPLIT.get(args.format, "all")
     request = EvalRequest(checkpoint=args.checkpoint, split=split, predictions_path=args.predictions,

@@ -298,12 +298,20 @@ def match_detections(dets: Detections, truth: GroundTruth, iou_threshold: float 
     best = best[iou[best] > iou_threshold]
     gt_index = np.full(dets.boxes.shape[0], -1, dtype=np.int64)
     gt_index[pairs.query[best]] = pairs.truth[best]
-    order = np.argsort(-(dets.scores if scores is None else scores), kind="stable")
+    return DetectionMatch(gt_index, first_on_object(gt_index, dets.scores if scores is None else scores))
+
+
+def first_on_object(gt_index: np.ndarray, scores: np.ndarray) -> np.ndarray:
+    """(D,) bool: the highest-scored detection on each object (equal scores: the first in input order).
+
+    gt_index: (D,) each detection's object (``DetectionMatch.gt_index``; -1: none); scores: (D,).
+    """
+    order = np.argsort(-scores, kind="stable")
     ranked = order[gt_index[order] >= 0]
     _, first_pos = np.unique(gt_index[ranked], return_index=True)
     first = np.zeros(gt_index.shape[0], dtype=bool)
     first[ranked[first_pos]] = True
-    return DetectionMatch(gt_index, first)
+    return first
 
 
 @dataclass(frozen=True)
@@ -335,14 +343,15 @@ def judge_detections(dets: Detections, truth: GroundTruth, iou_threshold: float 
     """
     grasp_scores = dets.ranking_scores(rank)
     match = match_detections(dets, truth, iou_threshold)
-    grasp_match = match if rank == "object" else match_detections(dets, truth, iou_threshold, grasp_scores)
-    matched = match.gt_index >= 0  # the best-IoU object of a detection does not depend on the order
+    # a detection's best-IoU object does not depend on the order; only who is first on it does
+    grasp_first = match.first if rank == "object" else first_on_object(match.gt_index, grasp_scores)
+    matched = match.gt_index >= 0
     no_grasp_object = np.zeros_like(matched)
     no_grasp_object[matched] = ~truth.has_grasps[match.gt_index[matched]]
-    owner = np.where(grasp_match.first & ~no_grasp_object, match.gt_index, -1)
+    owner = np.where(grasp_first & ~no_grasp_object, match.gt_index, -1)
     grasp_ok = grouped_rectangle_metric(dets.top_grasps, owner, truth.grasps, truth.grasp_owner)
-    return Judgement(object_tp=match.first, grasp_tp=grasp_match.first & grasp_ok, grasp_counted=~no_grasp_object,
-                     grasp_first=grasp_match.first, grasp_scores=grasp_scores)
+    return Judgement(object_tp=match.first, grasp_tp=grasp_first & grasp_ok, grasp_counted=~no_grasp_object,
+                     grasp_first=grasp_first, grasp_scores=grasp_scores)
 
 
 @dataclass(frozen=True)

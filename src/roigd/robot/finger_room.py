@@ -33,6 +33,7 @@ import torch
 from torch import Tensor, nn
 
 from roigd.data.base import GraspDataset
+from roigd.data.vmrd import DEPTH_DIR
 from roigd.errors import DataError, UsageError
 from roigd.model.cascade import Cascade
 from roigd.model.reach import keep_reachable, prefer_reachable
@@ -87,7 +88,7 @@ class FingerRoom:
 def check_scene_views(dataset: GraspDataset) -> None:
     """UsageError unless ``dataset`` has depth images and the scenes' cameras (``Scenes/``)."""
     root = dataset.root
-    if not (root / "Depth").is_dir() or not (root / SCENES_DIR).is_dir():
+    if not (root / DEPTH_DIR).is_dir() or not (root / SCENES_DIR).is_dir():
         raise UsageError(f"{root}: the finger-room check (--max-blockage) needs depth images and each scene's "
                          f"camera (Depth/ and {SCENES_DIR}/, as `roigd synth` writes them)")
 
@@ -108,7 +109,7 @@ def scene_view(dataset: GraspDataset, image_id: str) -> SceneView:
                               f"{'x'.join(map(str, K.shape))} and {'x'.join(map(str, cam_to_world.shape))}")
     depth = dataset.load_sample(image_id).depth
     if depth is None:
-        raise DataError(dataset.root / "Depth" / f"{image_id}.png", "no depth image for this scene")
+        raise DataError(dataset.root / DEPTH_DIR / f"{image_id}.png", "no depth image for this scene")
     return SceneView(depth=np.asarray(depth, dtype=np.float64), K=K, cam_to_world=cam_to_world)
 
 

@@ -88,12 +88,9 @@ def predict(model: nn.Module, dataset: GraspTorchDataset, batch_size: int = 1,
                leave=False)
     for images, _ in loader:
         images = [image.to(device) for image in images]
-        if room is None:
-            outputs = model(images)
-        else:
-            outputs = room.outputs(model, images, [dataset.image_id(len(out) + k) for k in range(len(images))])
-        for output in outputs:
-            out.append(to_image_predictions(output, dataset.image_id(len(out)), dataset.label_map))
+        ids = [dataset.image_id(len(out) + k) for k in range(len(images))]
+        outputs = model(images) if room is None else room.outputs(model, images, ids)
+        out.extend(to_image_predictions(output, image_id, dataset.label_map) for output, image_id in zip(outputs, ids))
         bar.update(len(images))
     bar.close()
     model.train(was_training)
@@ -143,7 +140,8 @@ class EvalRequest:
         """The finger-room check asked for, or None (UsageError for a margin without the check)."""
         if self.max_blockage is None:
             if self.opening_margin is not None:
-                raise UsageError("an opening margin is for the finger-room check: give max_blockage too")
+                raise UsageError("an opening margin (--opening-margin) is for the finger-room check: "
+                                 "give --max-blockage too")
             return None
         margin = DEFAULT_OPENING_MARGIN if self.opening_margin is None else self.opening_margin
         return FingerRoom(max_blockage=self.max_blockage, opening_margin=margin)
