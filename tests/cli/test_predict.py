@@ -137,3 +137,52 @@ def test_target_any_is_refused_for_a_model_with_a_class_named_any(files, tiny_ch
     assert main(["predict", str(root / "a.png"), "--checkpoint", str(ckpt), "--target", "any"]) == 2
     err = capsys.readouterr().err
     assert "class named 'any'" in err and err.count("\n") == 1
+
+
+def test_poses_in_a_robot_frame_with_the_finger_room_check(files, tmp_path, capsys):
+    root, ckpt = files
+    depth = np.full((H, W), 0.6, np.float32)
+    depth[:, W // 2:] = 0.55  # a block 5 cm tall on the right half of the table (1 px = 1 cm there)
+    np.save(tmp_path / "step.npy", depth)
+    down = [[1.0, 0, 0, 0], [0, -1.0, 0, 0], [0, 0, -1.0, 0.6], [0, 0, 0, 1.0]]  # 0.6 m above the table top
+    (tmp_path / "T.json").write_text(json.dumps({"cam_to_world": down}))
+    common = ["predict", str(root / "a.png"), "--depth", str(tmp_path / "step.npy"), "--intrinsics",
+              str(root / "K.json"), "--extrinsics", str(tmp_path / "T.json"), "--checkpoint", str(ckpt), "--json"]
+    assert main(common) == 0
+    plain = json.loads(capsys.readouterr().out)
+    assert main([*common, "--max-blockage", "0.005"]) == 0
+    checked = json.loads(capsys.readouterr().out)
+    mixed = on_table = 0
+    for before, after, poses in zip(plain["images"][0]["detections"], checked["images"][0]["detections"],
+                                    checked["poses"]["a"]):
+        rects = [[g[k] for k in ("x", "y", "w", "h", "theta")] for g in after["grasps"]]
+        assert sorted(rects) == sorted([g[k] for k in ("x", "y", "w", "h", "theta")] for g in before["grasps"])
+        free = [p is None or p["blockage"] is None or p["blockage"] <= 0.005 for p in poses]
+        assert all(p is None or set(p) >= {"position", "matrix", "blockage"} for p in poses)
+        if any(free) and not all(free):
+            mixed += 1
+            assert free == sorted(free, reverse=True)  # free grasps first
+            assert all(g["score"] == 0 for g, ok in zip(after["grasps"], free) if not ok)
+        for pose, rect in zip(poses, rects):
+            if pose is not None and rect[0] + (rect[2] + rect[3]) / 2 < W // 2:  # wholly left of the block
+                on_table += 1
+                assert pose["position"][2] == pytest.approx(0.0, abs=1e-6)  # on the table, robot frame
+    assert mixed > 0 and on_table > 0  # the untrained network has grasps beside the block and away from it
+    assert main([*common[:-1], "--max-blockage", "0.005", "--min-score", "0"]) == 0
+    assert "blockage (m)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--extrinsics", "T.json"], "--extrinsics needs --intrinsics"),
+    (["--depth", "a.npy", "--intrinsics", "K.json", "--max-blockage", "0.005"], "--max-blockage needs"),
+    (["--opening-margin", "0.01"], "give --max-blockage too"),
+    (["--depth", "a.npy", "--intrinsics", "K.json", "--extrinsics", "noT.json"], "noT.json"),
+])
+def test_robot_frame_errors(files, capsys, extra, message):
+    root, ckpt = files
+    (root / "T.json").write_text(json.dumps({"cam_to_world": np.eye(4).tolist()}))
+    (root / "noT.json").write_text(json.dumps({"cam_to_world": np.zeros((4, 4)).tolist()}))
+    args = [str(root / a) if a.endswith((".npy", ".json")) else a for a in extra]
+    assert main(["predict", str(root / "a.png"), *args, "--checkpoint", str(ckpt)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1

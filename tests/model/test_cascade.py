@@ -7,9 +7,10 @@ import torch
 
 from roigd.data.torch_dataset import LabelMap
 from roigd.errors import UsageError
-from roigd.model.cascade import assign_closest_grasps
+from roigd.model.cascade import assign_closest_grasps, closest_passing
 from roigd.model.factory import build_model
 from roigd.model.fcgn import ImageGrasps
+from roigd.model.reach import keep_reachable
 from roigd.train.evaluate import to_image_predictions
 
 
@@ -35,6 +36,38 @@ def test_no_candidate_grasp_gives_empty_grasps() -> None:
     assert assigned.shape == (1, 0, 5) and scores.shape == (1, 0)
     none, none_scores = assign_closest_grasps(torch.zeros(0, 4), torch.ones(3, 5), torch.ones(3), top_k=5)
     assert none.shape == (0, 3, 5) and none_scores.shape == (0, 3)
+
+
+@pytest.mark.parametrize("top_k", [1, 3])
+def test_checking_candidates_closest_first_gives_the_result_of_filtering_them_all(top_k: int) -> None:
+    generator = torch.Generator().manual_seed(0)
+    for trial in range(40):
+        n, m = int(torch.randint(1, 6, (1,), generator=generator)), int(torch.randint(1, 30, (1,), generator=generator))
+        corners = torch.rand(n, 2, generator=generator) * 100
+        boxes = torch.cat([corners, corners + 20], dim=1)
+        grasps = torch.cat([torch.rand(m, 2, generator=generator) * 120, torch.full((m, 3), 10.0)], dim=1)
+        scores = torch.rand(m, generator=generator)
+        good = torch.rand(m, generator=generator) < (0.0 if trial % 10 == 0 else 0.4)  # some images: none passes
+        asked: list[int] = []
+
+        def passes(candidates: torch.Tensor) -> torch.Tensor:
+            rows = [int((grasps == c).all(dim=1).nonzero()[0]) for c in candidates]
+            assert not set(rows) & set(asked)  # each candidate asked once
+            asked.extend(rows)
+            return good[rows]
+
+        expected = assign_closest_grasps(boxes, *keep_reachable(grasps, scores, good), top_k)
+        got = closest_passing(boxes, grasps, scores, top_k, passes)
+        torch.testing.assert_close(got[0], expected[0])
+        torch.testing.assert_close(got[1], expected[1])
+        if not good.any():
+            assert sorted(asked) == list(range(m))
+    seen: list[torch.Tensor] = []
+    near_and_far = torch.tensor([[90.0, 90, 10, 10, 0], [5, 5, 10, 10, 0]])
+    few = closest_passing(torch.tensor([[0.0, 0, 10, 10]]), near_and_far, torch.tensor([0.9, 0.5]), 1,
+                          lambda c: seen.append(c) or torch.ones(len(c), dtype=torch.bool))
+    torch.testing.assert_close(few[0], near_and_far[None, 1:])
+    assert len(seen) == 1 and torch.equal(seen[0], near_and_far[1:])  # the far one was never checked
 
 
 def test_cascade_uses_only_fcgn_grasps_above_the_threshold(make_config, scenes, monkeypatch) -> None:

@@ -54,13 +54,22 @@ def test_each_object_s_free_grasps_come_first_and_the_blocked_ones_score_zero() 
     assert FingerRoom().prefer_free(no_grasps, _view()) is no_grasps
 
 
-def test_candidates_lose_the_blocked_ones_unless_all_are() -> None:
-    candidates = torch.tensor(np.stack([GRASP, ON_TABLE]), dtype=torch.float32)
-    kept, scores = FingerRoom().keep_free(candidates, torch.tensor([0.9, 0.3]), _view())
-    torch.testing.assert_close(kept, candidates[1:])
-    torch.testing.assert_close(scores, torch.tensor([0.3]))
-    both, _ = FingerRoom().keep_free(candidates[:1], torch.tensor([0.9]), _view())
-    torch.testing.assert_close(both, candidates[:1])
+def test_a_detection_result_gets_each_object_s_free_grasps_first() -> None:
+    from roigd.robot.pose import CAMERA_FRAME_POSE
+    from tests.robot.test_clearance import _result
+
+    result = _result(np.stack([GRASP, ON_TABLE]))
+    for pose in (SceneView(_view().depth, K, CAM_TO_WORLD).pose, CAMERA_FRAME_POSE):  # straight down, or the normal
+        view = SceneView(depth=_view().depth, K=K, cam_to_world=CAM_TO_WORLD, pose=pose)
+        checked = FingerRoom().prefer_free_objects(result, view)
+        np.testing.assert_allclose(checked.objects[0].grasps, np.stack([ON_TABLE, GRASP]))
+        np.testing.assert_allclose(checked.objects[0].grasp_scores, [0.6, 0.0])
+        blockage = FingerRoom().blockages(checked.objects[0].grasps, view)
+        assert blockage[0] <= 0.005 < blockage[1]
+    alone = SceneView(depth=_table_with_boxes(TARGET), K=K, cam_to_world=CAM_TO_WORLD)
+    unchanged = FingerRoom().prefer_free_objects(result, alone).objects[0]
+    np.testing.assert_allclose(unchanged.grasps, result.objects[0].grasps)
+    np.testing.assert_allclose(unchanged.grasp_scores, result.objects[0].grasp_scores)
 
 
 def test_the_cascade_takes_the_closest_free_candidate(monkeypatch) -> None:
@@ -101,7 +110,8 @@ def test_eval_puts_free_grasps_first_and_says_what_it_needs(tmp_path: Path, tiny
     torch.set_num_threads(1)
     assert main([*args, "--predictions", str(tmp_path / "plain.json"), "--json"]) == 0
     assert main([*args, "--predictions", str(tmp_path / "room.json"), "--max-blockage", "0.005", "--json"]) == 0
-    capsys.readouterr()
+    checks = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["checks"]
+    assert checks == {"min_grasp_height": None, "max_blockage": 0.005, "opening_margin": 0.01}
     dataset, room = open_dataset(data, "vmrd"), FingerRoom()
     plain, checked = read_predictions(tmp_path / "plain.json"), read_predictions(tmp_path / "room.json")
     moved = 0

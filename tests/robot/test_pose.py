@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from roigd.errors import DataError
-from roigd.robot.pose import Intrinsics, camera_grasp_pose, load_intrinsics, pose_to_dict
+from roigd.robot.pose import Intrinsics, camera_grasp_pose, load_extrinsics, load_intrinsics, pose_to_dict
 
 H, W = 48, 64
 CAM = Intrinsics(fx=500.0, fy=500.0, cx=31.5, cy=23.5, width=W, height=H)
@@ -89,3 +89,28 @@ def test_intrinsics_file_forms_agree(tmp_path):
     out = pose_to_dict(pose)
     assert set(out) == {"position", "approach", "closing", "width", "jaw", "matrix"}
     assert np.asarray(out["matrix"]).shape == (4, 4)
+
+
+def test_extrinsics_files_are_read_and_checked(tmp_path):
+    down = [[1.0, 0, 0, 0.1], [0, -1.0, 0, 0], [0, 0, -1.0, 0.6], [0, 0, 0, 1.0]]
+    (tmp_path / "t.json").write_text(json.dumps({"cam_to_world": down}))
+    np.testing.assert_allclose(load_extrinsics(tmp_path / "t.json"), down)
+    scaled = np.array(down) * np.array([[2.0], [1], [1], [1]])
+    mirrored = np.diag([1.0, 1.0, -1.0, 1.0])
+    bad = {"syntax.json": '{"cam_to_world": [1, 2', "shape.json": json.dumps({"cam_to_world": [[1, 0], [0, 1]]}),
+           "scaled.json": json.dumps({"cam_to_world": scaled.tolist()}),
+           "mirror.json": json.dumps({"cam_to_world": mirrored.tolist()}),
+           "row.json": json.dumps({"cam_to_world": [*down[:3], [0, 0, 1, 1]]}),
+           "key.json": json.dumps({"T": down}), "text.json": json.dumps({"cam_to_world": "eye"})}
+    for name, text in bad.items():
+        (tmp_path / name).write_text(text)
+        with pytest.raises(DataError, match=name):
+            load_extrinsics(tmp_path / name)
+    with pytest.raises(DataError, match=r"syntax.json:1: malformed JSON"):
+        load_extrinsics(tmp_path / "syntax.json")
+    with pytest.raises(DataError, match="no such extrinsics"):
+        load_extrinsics(tmp_path / "missing.json")
+    # a pose in the robot frame: the camera 0.6 m above a flat table at z = 0
+    pose = camera_grasp_pose(np.array([31.5, 23.5, 20.0, 10.0, 0.0]), np.full((H, W), 0.6), CAM, np.asarray(down))
+    assert pose.position[2] == pytest.approx(0.0, abs=1e-9)
+    np.testing.assert_allclose(pose.approach, [0.0, 0.0, -1.0], atol=1e-9)

@@ -27,6 +27,8 @@ def test_eval_with_the_reach_check_on_synthetic_scenes(small_set, tiny_checkpoin
         assert main(["eval", "--checkpoint", str(ckpt), "--data", str(small_set), "--format", "vmrd",
                      "--split", "all", "--predictions", str(preds), "--json", *extra]) == 0
         runs[name] = (_json_of(capsys), read_predictions(preds))
+        reach = runs[name][0].pop("checks")["min_grasp_height"]
+        assert reach == (0.006 if extra else None)
         assert main(["score", "--data", str(small_set), "--format", "vmrd", "--split", "all",
                      "--predictions", str(preds), "--json"]) == 0
         assert _json_of(capsys) == runs[name][0]

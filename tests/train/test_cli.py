@@ -58,6 +58,7 @@ def test_eval_predictions_score_the_same_with_roigd_score(trained_run, tiny_vmrd
     assert main(["eval", "--checkpoint", str(trained_run / "latest.pt"), "--data", str(tiny_vmrd),
                  "--format", "vmrd", "--split", "test", "--predictions", str(preds), "--json"]) == 0
     from_eval = _json_of(capsys)
+    assert from_eval.pop("checks") == {"min_grasp_height": None, "max_blockage": None, "opening_margin": None}
     written = json.loads(preds.read_text())
     assert sorted(i["image"] for i in written["images"]) == ["0006", "0007", "0008"]
     assert main(["score", "--data", str(tiny_vmrd), "--format", "vmrd", "--split", "test",
@@ -73,7 +74,8 @@ def test_eval_predictions_score_the_same_with_roigd_score(trained_run, tiny_vmrd
 def test_eval_prints_a_table(trained_run, tiny_vmrd, capsys):
     assert main(["eval", "--checkpoint", str(trained_run / "latest.pt"), "--data", str(tiny_vmrd),
                  "--format", "vmrd", "--batch-size", "2"]) == 0
-    assert "mAP with grasp" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "mAP with grasp" in out and "grasp checks: reach check off, finger-room check off" in out
 
 
 def test_no_checkpoint_and_no_default_is_a_usage_error(tmp_path, monkeypatch, tiny_vmrd, capsys):
@@ -123,6 +125,7 @@ def test_single_object_eval_scores_like_roigd_score(tmp_path, capsys):
     assert main(["eval", "--checkpoint", str(out / "latest.pt"), "--data", str(data), "--format", "vmrd",
                  "--predictions", str(preds), "--json"]) == 0
     from_eval = _json_of(capsys)
+    assert from_eval.pop("checks")["max_blockage"] is None
     assert set(from_eval) == {"grasp_accuracy", "per_image", "images"}
     assert all("label" not in d and "box" not in d
                for image in json.loads(preds.read_text())["images"] for d in image["detections"])
@@ -140,6 +143,7 @@ def test_eval_of_a_multi_class_model_on_jacquard_scores_grasps_only(shared_data,
     assert main(["eval", "--checkpoint", str(checkpoint), "--data", str(shared_data / "jacquard-samples"),
                  "--format", "jacquard", "--split", "all", "--predictions", str(preds), "--json"]) == 0
     result = _json_of(capsys)
+    assert result.pop("checks")["min_grasp_height"] is None
     assert set(result) == {"grasp_accuracy", "per_image", "images"} and result["images"] == 48
     written = json.loads(preds.read_text())
     detections = [d for image in written["images"] for d in image["detections"]]

@@ -52,7 +52,17 @@ def run(args: argparse.Namespace) -> int:
                           rank=args.rank, max_blockage=args.max_blockage, opening_margin=args.opening_margin)
     result = evaluate(dataset, request)
     if args.json:
-        emit_json(result.score.to_dict())
+        emit_json({**result.score.to_dict(), "checks": result.checks})
     else:
         print(format_result(result.score))
+        print(checks_line(result.checks))
     return 0
+
+
+def checks_line(checks: dict[str, float | None]) -> str:
+    """One line for people: which grasp checks were on (:attr:`roigd.train.evaluate.EvalResult.checks`)."""
+    reach = checks["min_grasp_height"]
+    parts = ["reach check " + ("off" if reach is None else f"{reach:g} m"),
+             "finger-room check " + ("off" if checks["max_blockage"] is None else
+                                     f"{checks['max_blockage']:g} m (opening margin {checks['opening_margin']:g} m)")]
+    return "grasp checks: " + ", ".join(parts)

@@ -10,7 +10,13 @@ possibly empty, only with ``--depth`` and ``--intrinsics``) maps each image id
 to a list parallel to its detections, each a list parallel to that
 detection's grasps of ``{"position": [x, y, z] (m), "approach": [3],
 "closing": [3], "width": m, "jaw": m, "matrix": 4x4}`` in the camera frame
-(x right, y down, z forward), or null where the rectangle holds no valid depth.
+(x right, y down, z forward), or with ``--extrinsics`` in the robot frame it
+gives, or null where the rectangle holds no valid depth. With
+``--max-blockage`` (and depth, intrinsics and extrinsics) the finger-room
+check of :mod:`roigd.robot.finger_room` first puts each object's grasps whose
+fingers would come down on something last (score 0), and each pose also
+holds ``"blockage"``: metres the highest surface inside either finger's
+footprint rises above the finger tips' target (null: nothing seen there).
 With ``--target CLASS`` it also holds ``"targets"``: for each image id, null
 when no object of that class scored ``--min-score`` or more, else the grasp a robot asked for that
 class would execute (:meth:`roigd.api.DetectionResult.grasp_for`, the paper's
@@ -29,14 +35,16 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from roigd.cli.args import add_checkpoint_arg, add_reach_arg
 from roigd.cli.output import emit_json, format_table
 from roigd.errors import UsageError
+from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_OPENING_MARGIN
 
 if TYPE_CHECKING:
-    import numpy as np
-
     from roigd.api import DetectionResult
+    from roigd.robot.finger_room import FingerRoom, SceneView
     from roigd.robot.pose import Intrinsics
 
 
@@ -50,6 +58,16 @@ def register(subparsers) -> None:
                         help="one depth file per image (.tiff metres, .png millimetres or .npy metres)")
     parser.add_argument("--intrinsics", type=Path, metavar="K.json",
                         help='camera intrinsics {"fx","fy","cx","cy","width","height"} or {"K","width","height"}')
+    parser.add_argument("--extrinsics", type=Path, metavar="T.json",
+                        help='camera pose in a robot frame {"cam_to_world": 4x4} (metres; the robot frame\'s z up, '
+                             'the table top at z = 0): poses in that frame instead of the camera\'s')
+    parser.add_argument("--max-blockage", type=float, metavar="M",
+                        help="finger-room check (needs --depth, --intrinsics, --extrinsics): put each object's "
+                             "grasps whose fingers would come down on a surface more than M metres above their "
+                             f"tips' target last, e.g. {DEFAULT_MAX_BLOCKAGE:g} as the simulated robot")
+    parser.add_argument("--opening-margin", type=float, metavar="M",
+                        help="with --max-blockage: metres the gripper opens beyond a grasp's width "
+                             f"(default {DEFAULT_OPENING_MARGIN:g})")
     add_checkpoint_arg(parser)
     parser.add_argument("--out", type=Path, metavar="DIR", help="write DIR/<stem>.png and DIR/predictions.json")
     parser.add_argument("--min-score", type=float, default=0.3, help="objects drawn and listed from this score (0.3)")
@@ -77,16 +95,36 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError("--intrinsics needs --depth (poses come from depth)")
     if args.min_grasp_height is not None and args.depth is None:
         raise UsageError("--min-grasp-height needs --depth (grasp heights come from depth)")
+    if args.extrinsics is not None and args.intrinsics is None:
+        raise UsageError("--extrinsics needs --intrinsics and --depth (poses come from depth)")
+    if args.opening_margin is not None and args.max_blockage is None:
+        raise UsageError("--opening-margin is for the finger-room check: give --max-blockage too")
+    if args.max_blockage is not None and args.extrinsics is None:
+        raise UsageError("--max-blockage needs --depth, --intrinsics and --extrinsics (the check keeps the "
+                         "finger tips above the table top, z = 0 of the robot frame)")
+
+
+def finger_room(args: argparse.Namespace):
+    """The finger-room check asked for (:class:`roigd.robot.finger_room.FingerRoom`), or None."""
+    from roigd.robot.finger_room import FingerRoom
+
+    if args.max_blockage is None:
+        return None
+    margin = DEFAULT_OPENING_MARGIN if args.opening_margin is None else args.opening_margin
+    return FingerRoom(max_blockage=args.max_blockage, opening_margin=margin)
 
 
 def run(args: argparse.Namespace) -> int:
     from roigd.api import ANY_TARGET, Detector, as_depth, as_rgb, check_class_name
     from roigd.evaluation.predictions import to_json_dict, write_predictions
-    from roigd.robot.pose import load_intrinsics, result_poses
+    from roigd.robot.finger_room import SceneView
+    from roigd.robot.pose import CAMERA_FRAME_POSE, load_extrinsics, load_intrinsics, result_poses
     from roigd.viz import save_png
 
     _check_args(args)
     intrinsics = load_intrinsics(args.intrinsics) if args.intrinsics is not None else None
+    cam_to_world = load_extrinsics(args.extrinsics) if args.extrinsics is not None else None
+    room = finger_room(args)
     detector = Detector.load(args.checkpoint, device=args.device, min_grasp_height=args.min_grasp_height,
                              fold_batch_norm=args.fold_bn)
     if args.target not in (None, ANY_TARGET):  # before any image is read: grasp_for would say so on the first
@@ -100,16 +138,21 @@ def run(args: argparse.Namespace) -> int:
         if intrinsics is not None:
             intrinsics.check_fits(rgb.shape, args.intrinsics)
         result = detector(rgb, depth=depth)
+        if room is not None:
+            view = SceneView(depth=depth, K=intrinsics.K, cam_to_world=cam_to_world, pose=CAMERA_FRAME_POSE)
+            result = room.prefer_free_objects(result, view)
         predictions.append(result.to_predictions(path.stem))
         if intrinsics is not None:
-            poses[path.stem] = result_poses(result.objects, depth, intrinsics, source=args.depth[k])
+            poses[path.stem] = result_poses(result.objects, depth, intrinsics, cam_to_world, source=args.depth[k])
+            if room is not None:
+                add_blockages(poses[path.stem], result, room, view)
         if args.target is not None:
             targets[path.stem] = target_record(result, args.target, args.min_score,
                                                depth if intrinsics is not None else None, intrinsics,
-                                               None if args.depth is None else args.depth[k])
+                                               None if args.depth is None else args.depth[k], cam_to_world)
         if args.out is not None:
             save_png(args.out / f"{path.stem}.png", result.draw(min_score=args.min_score))
-        tables.append((path, object_rows(result, poses.get(path.stem), args.min_score)))
+        tables.append((path, object_rows(result, poses.get(path.stem), args.min_score, room is not None)))
     if args.out is not None:
         write_predictions(args.out / "predictions.json", predictions)
     if args.json:
@@ -129,12 +172,22 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_blockages(poses: list[list[dict | None]], result: DetectionResult, room: FingerRoom, view: SceneView) -> None:
+    """Write each grasp's finger-room ``blockage`` (metres; None where nothing was seen) into its pose dict."""
+    for obj, object_poses in zip(result.objects, poses):
+        for pose, blockage in zip(object_poses, room.blockages(obj.grasps, view)):
+            if pose is not None:
+                pose["blockage"] = float(blockage) if np.isfinite(blockage) else None
+
+
 def target_record(result: DetectionResult, name: str, min_score: float, depth: np.ndarray | None,
-                  intrinsics: Intrinsics | None, source: Path | None) -> dict | None:
+                  intrinsics: Intrinsics | None, source: Path | None,
+                  cam_to_world: np.ndarray | None = None) -> dict | None:
     """The ``targets`` entry of one image (see the module docstring); None when no ``name`` scored ``min_score``.
 
     name: a class, or ``"any"`` (:meth:`roigd.api.DetectionResult.best_grasp`).
-    depth, intrinsics: both or neither; with them the chosen grasp's pose is added.
+    depth, intrinsics: both or neither; with them the chosen grasp's pose is added (in the frame of
+    ``cam_to_world``, the camera's when None).
     """
     from roigd.api import ANY_TARGET
     from roigd.data.torch_dataset import AGNOSTIC_NAME
@@ -151,7 +204,7 @@ def target_record(result: DetectionResult, name: str, min_score: float, depth: n
               "object_score": float(choice.obj.score), "grasp": [float(v) for v in choice.grasp],
               "score": choice.score, "above_threshold": choice.above_threshold}
     if intrinsics is not None:
-        record["pose"] = grasp_pose_dict(choice.grasp, depth, intrinsics, source=source)
+        record["pose"] = grasp_pose_dict(choice.grasp, depth, intrinsics, cam_to_world, source=source)
     return record
 
 
@@ -171,11 +224,13 @@ def target_line(name: str, record: dict | None) -> str:
     return line
 
 
-def object_rows(result, poses: list | None, min_score: float) -> tuple[list[str], list[tuple]]:
-    """A table of objects and their best grasps (and its 3-D pose where known)."""
+def object_rows(result, poses: list | None, min_score: float,
+                blockage: bool = False) -> tuple[list[str], list[tuple]]:
+    """A table of objects and their best grasps (and its 3-D pose where known; with ``blockage`` the
+    finger-room check's blockage of that grasp, metres, from the poses)."""
     headers = ["object", "score", "box x1 y1 x2 y2", "best grasp x y w h theta", "grasp score"]
     if poses is not None:
-        headers += ["grasp point (m)", "opening (m)"]
+        headers += ["grasp point (m)", "opening (m)"] + (["blockage (m)"] if blockage else [])
     rows = []
     for k, obj in enumerate(result.objects):
         if obj.score < min_score:
@@ -187,6 +242,8 @@ def object_rows(result, poses: list | None, min_score: float) -> tuple[list[str]
             pose = poses[k][0] if poses[k] else None
             row += [_spaced(pose["position"], 3) if pose else "-",
                     pose["width"] if pose else float("nan")]
+            if blockage:
+                row.append("-" if pose is None or pose["blockage"] is None else f"{pose['blockage']:.3f}")
         rows.append(tuple(row))
     return headers, rows
 

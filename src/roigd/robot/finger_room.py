@@ -1,6 +1,8 @@
-"""Room for the fingers at evaluation: the simulated robot's blockage check on a network's grasps.
+"""Room for the fingers: the simulated robot's blockage check on a network's grasps.
 
-Beyond the paper; off by default (``roigd eval --max-blockage M``). A grasp
+Beyond the paper; off by default (``roigd eval --max-blockage M``, ``roigd
+predict --max-blockage M`` with depth, intrinsics and the camera's pose in the
+robot's frame: :meth:`FingerRoom.prefer_free_objects`). A grasp
 whose fingers come down on something (a neighbour beside the target, or the
 target itself under a finger) is not held, and the labeller of ``roigd synth``
 never labels one. :func:`roigd.robot.clearance.grasp_blockages` sees that in
@@ -13,7 +15,8 @@ proposes, with each image's depth and camera (intrinsics and pose: a
   keeps them as they were (the rule of :func:`roigd.model.reach.prefer_reachable`);
 - the cascade: each object takes the closest of FCGN's free candidates above
   the threshold (all of them in an image where none is free), through
-  :class:`roigd.model.cascade.Cascade`'s ``candidate_filter``;
+  :class:`roigd.model.cascade.Cascade`'s ``candidate_check`` (closest first:
+  only the candidates the assignment needs are checked);
 - Faster R-CNN alone has no grasps and is left as it is.
 
 A grasp is blocked when a surface inside a finger's footprint rises more than
@@ -26,7 +29,8 @@ under its rectangle counts as free. The networks do not change.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -36,20 +40,26 @@ from roigd.data.base import GraspDataset
 from roigd.data.vmrd import DEPTH_DIR
 from roigd.errors import DataError, UsageError
 from roigd.model.cascade import Cascade
-from roigd.model.reach import keep_reachable, prefer_reachable
+from roigd.model.reach import prefer_reachable
 from roigd.robot.clearance import grasp_blockages
 from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_OPENING_MARGIN
+from roigd.synth.pose import PoseConfig
 from roigd.synth.writer import SCENES_DIR, read_scene_record
+
+if TYPE_CHECKING:
+    from roigd.api import DetectionResult
 
 
 @dataclass(frozen=True)
 class SceneView:
-    """What the check needs of one image: depth (H, W) metres (NaN: missing), intrinsics K (3, 3) and the
-    camera-to-world transform (4, 4) of a world whose z points up from the table."""
+    """What the check needs of one image: depth (H, W) metres (NaN: missing), intrinsics K (3, 3), the
+    camera-to-world transform (4, 4) of a world whose z points up from the table top at z = 0, and how
+    its grasps become poses (``pose``: straight down by default, as the simulated robot)."""
 
     depth: np.ndarray
     K: np.ndarray
     cam_to_world: np.ndarray
+    pose: PoseConfig = PoseConfig()
 
 
 @dataclass(frozen=True)
@@ -64,11 +74,28 @@ class FingerRoom:
             raise UsageError(f"finger room: max_blockage must be finite and opening_margin finite and >= 0, "
                              f"got {self.max_blockage} and {self.opening_margin}")
 
+    def blockages(self, grasps: np.ndarray, view: SceneView) -> np.ndarray:
+        """(G,) metres: :func:`roigd.robot.clearance.grasp_blockages` of grasps (G, 5) in the view's pixels."""
+        return grasp_blockages(np.asarray(grasps, dtype=np.float64).reshape(-1, 5), view.depth, view.K,
+                               view.cam_to_world, self.opening_margin, pose_config=view.pose)
+
     def free(self, grasps: Tensor, view: SceneView) -> Tensor:
         """Bool (...,): which grasps (..., 5), in the view's pixels, leave room for both fingers."""
-        flat = grasps.detach().cpu().double().numpy().reshape(-1, 5)
-        blockage = grasp_blockages(flat, view.depth, view.K, view.cam_to_world, self.opening_margin)
+        blockage = self.blockages(grasps.detach().cpu().double().numpy(), view)
         return torch.from_numpy(~(blockage > self.max_blockage)).reshape(grasps.shape[:-1]).to(grasps.device)
+
+    def prefer_free_objects(self, result: "DetectionResult", view: SceneView) -> "DetectionResult":
+        """A :class:`roigd.api.DetectionResult` with each object's free grasps first (as :meth:`prefer_free`)."""
+        objects = []
+        for obj in result.objects:
+            if not len(obj.grasps):
+                objects.append(obj)
+                continue
+            grasps = torch.tensor(np.asarray(obj.grasps))
+            grasps, scores = prefer_reachable(grasps[None], torch.tensor(np.asarray(obj.grasp_scores))[None],
+                                              self.free(grasps, view)[None])
+            objects.append(replace(obj, grasps=grasps[0].numpy(), grasp_scores=scores[0].numpy()))
+        return replace(result, objects=objects)
 
     def prefer_free(self, output: dict[str, Tensor], view: SceneView) -> dict[str, Tensor]:
         """One image's eval output (``grasps`` (N, K, 5), ``grasp_scores`` (N, K)) with each object's free
@@ -77,12 +104,6 @@ class FingerRoom:
             return output
         grasps, scores = prefer_reachable(output["grasps"], output["grasp_scores"], self.free(output["grasps"], view))
         return {**output, "grasps": grasps, "grasp_scores": scores}
-
-    def keep_free(self, grasps: Tensor, scores: Tensor, view: SceneView) -> tuple[Tensor, Tensor]:
-        """An image's candidates (M, 5) and scores (M,) without the blocked ones (all when none is free)."""
-        if grasps.shape[0] == 0:
-            return grasps, scores
-        return keep_reachable(grasps, scores, self.free(grasps, view))
 
 
 def check_scene_views(dataset: GraspDataset) -> None:
@@ -117,7 +138,7 @@ def run_with_room(model: nn.Module, images: list[Tensor], views: Sequence[SceneV
                   room: FingerRoom) -> list[dict[str, Tensor]]:
     """The eval outputs of ``model`` on ``images`` with the check applied (module docstring)."""
     if isinstance(model, Cascade):
-        return model(images, candidate_filter=lambda i, grasps, scores: room.keep_free(grasps, scores, views[i]))
+        return model(images, candidate_check=lambda i, grasps: room.free(grasps, views[i]))
     return [room.prefer_free(output, view) for output, view in zip(model(images), views)]
 
 

@@ -7,6 +7,8 @@ needs around it:
 - :func:`load_intrinsics` reads ``{"fx", "fy", "cx", "cy", "width", "height"}``
   or ``{"K": [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], "width", "height"}``
   (pixels; our pixel convention: the top-left pixel's centre is (0, 0));
+- :func:`load_extrinsics` reads ``{"cam_to_world": 4x4}``: the camera's pose in
+  a robot frame (metres; camera frame as below), for poses in that frame;
 - :func:`camera_grasp_pose` checks depth and intrinsics against the image and
   defaults to the rule for pictures with no known world frame: poses in the
   camera frame (x right, y down, z forward, metres), the grasp point level
@@ -93,18 +95,46 @@ def intrinsics_from_dict(data: object, path: str | Path | None = None) -> Intrin
     return Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy, width=width, height=height)
 
 
-def load_intrinsics(path: str | Path) -> Intrinsics:
-    """Read and validate an intrinsics JSON file (see the module docstring)."""
-    path = Path(path)
+def _read_json(path: Path, what: str) -> object:
+    """The parsed JSON of a camera file (DataError naming it, and the line of a syntax error)."""
     if not path.is_file():
-        raise DataError(path, "no such intrinsics file")
+        raise DataError(path, f"no such {what} file")
     try:
-        data = json.loads(path.read_text())
+        return json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise DataError(path, f"malformed JSON ({exc.msg})", line=exc.lineno) from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(path, f"cannot read intrinsics ({exc})") from None
-    return intrinsics_from_dict(data, path)
+        raise DataError(path, f"cannot read {what} ({exc})") from None
+
+
+def load_intrinsics(path: str | Path) -> Intrinsics:
+    """Read and validate an intrinsics JSON file (see the module docstring)."""
+    return intrinsics_from_dict(_read_json(Path(path), "intrinsics"), path)
+
+
+def extrinsics_from_dict(data: object, path: str | Path | None = None) -> np.ndarray:
+    """The validated (4, 4) camera-to-robot transform of a parsed ``{"cam_to_world": 4x4}`` (DataError naming
+    ``path``): finite, a rotation (orthonormal to 1e-3, determinant +1) and a translation, last row 0 0 0 1."""
+    path = Path(path) if path is not None else None
+    if not isinstance(data, dict) or "cam_to_world" not in data:
+        raise DataError(path, 'extrinsics must be a JSON object {"cam_to_world": 4x4 array}')
+    try:
+        T = np.asarray(data["cam_to_world"], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise DataError(path, "'cam_to_world' must be a 4x4 array of numbers") from None
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise DataError(path, f"'cam_to_world' must be a 4x4 array of finite numbers, got shape {T.shape}")
+    R = T[:3, :3]
+    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]) or not np.allclose(R.T @ R, np.eye(3), atol=1e-3) \
+            or np.linalg.det(R) <= 0:
+        raise DataError(path, "'cam_to_world' must be a rigid transform: a rotation (orthonormal, determinant +1) "
+                              "and a translation, last row 0 0 0 1")
+    return T
+
+
+def load_extrinsics(path: str | Path) -> np.ndarray:
+    """Read and validate an extrinsics JSON file (:func:`extrinsics_from_dict`)."""
+    return extrinsics_from_dict(_read_json(Path(path), "extrinsics"), path)
 
 
 def camera_grasp_pose(grasp: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics,

@@ -99,12 +99,18 @@ def predict(model: nn.Module, dataset: GraspTorchDataset, batch_size: int = 1,
 
 @dataclass(frozen=True)
 class EvalResult:
-    """Predictions of a model on a split and their scores."""
+    """Predictions of a model on a split and their scores.
+
+    checks: the grasp checks the predictions went through, metres (None: off):
+    ``min_grasp_height`` (the reach check, the model's setting), ``max_blockage``
+    and ``opening_margin`` (the finger-room check).
+    """
 
     predictions: list[ImagePredictions]
     score: ScoreResult
     model_kind: str
     step: int
+    checks: dict[str, float | None]
 
 
 @dataclass(frozen=True)
@@ -176,7 +182,10 @@ def evaluate_loaded(loaded: LoadedModel, dataset: GraspDataset, split_ids: Seque
         write_predictions(request.predictions_path, predictions)
     by_id = {p.image_id: p for p in predictions}
     result = score(dataset, by_id, split_ids, source=request.predictions_path, rank=request.rank)
-    return EvalResult(predictions=predictions, score=result, model_kind=loaded.kind, step=loaded.step)
+    checks = {"min_grasp_height": loaded.config.grasp_min_height,
+              "max_blockage": None if room is None else room.max_blockage,
+              "opening_margin": None if room is None else room.opening_margin}
+    return EvalResult(predictions=predictions, score=result, model_kind=loaded.kind, step=loaded.step, checks=checks)
 
 
 def evaluate(dataset: GraspDataset, request: EvalRequest) -> EvalResult:
