@@ -97,34 +97,22 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UsageError("--min-grasp-height needs --depth (grasp heights come from depth)")
     if args.extrinsics is not None and args.intrinsics is None:
         raise UsageError("--extrinsics needs --intrinsics and --depth (poses come from depth)")
-    if args.opening_margin is not None and args.max_blockage is None:
-        raise UsageError("--opening-margin is for the finger-room check: give --max-blockage too")
     if args.max_blockage is not None and args.extrinsics is None:
         raise UsageError("--max-blockage needs --depth, --intrinsics and --extrinsics (the check keeps the "
                          "finger tips above the table top, z = 0 of the robot frame)")
 
 
-def finger_room(args: argparse.Namespace):
-    """The finger-room check asked for (:class:`roigd.robot.finger_room.FingerRoom`), or None."""
-    from roigd.robot.finger_room import FingerRoom
-
-    if args.max_blockage is None:
-        return None
-    margin = DEFAULT_OPENING_MARGIN if args.opening_margin is None else args.opening_margin
-    return FingerRoom(max_blockage=args.max_blockage, opening_margin=margin)
-
-
 def run(args: argparse.Namespace) -> int:
     from roigd.api import ANY_TARGET, Detector, as_depth, as_rgb, check_class_name
     from roigd.evaluation.predictions import to_json_dict, write_predictions
-    from roigd.robot.finger_room import SceneView
+    from roigd.robot.finger_room import SceneView, asked_finger_room
     from roigd.robot.pose import CAMERA_FRAME_POSE, load_extrinsics, load_intrinsics, result_poses
     from roigd.viz import save_png
 
     _check_args(args)
     intrinsics = load_intrinsics(args.intrinsics) if args.intrinsics is not None else None
     cam_to_world = load_extrinsics(args.extrinsics) if args.extrinsics is not None else None
-    room = finger_room(args)
+    room = asked_finger_room(args.max_blockage, args.opening_margin)
     detector = Detector.load(args.checkpoint, device=args.device, min_grasp_height=args.min_grasp_height,
                              fold_batch_norm=args.fold_bn)
     if args.target not in (None, ANY_TARGET):  # before any image is read: grasp_for would say so on the first

@@ -106,6 +106,18 @@ class FingerRoom:
         return {**output, "grasps": grasps, "grasp_scores": scores}
 
 
+def asked_finger_room(max_blockage: float | None, opening_margin: float | None) -> FingerRoom | None:
+    """The check ``--max-blockage`` / ``--opening-margin`` ask for (metres; None: off; the margin defaults to
+    the robot's), or UsageError for a margin without the check."""
+    if max_blockage is None:
+        if opening_margin is not None:
+            raise UsageError("an opening margin (--opening-margin) is for the finger-room check: "
+                             "give --max-blockage too")
+        return None
+    margin = DEFAULT_OPENING_MARGIN if opening_margin is None else opening_margin
+    return FingerRoom(max_blockage=max_blockage, opening_margin=margin)
+
+
 def check_scene_views(dataset: GraspDataset) -> None:
     """UsageError unless ``dataset`` has depth images and the scenes' cameras (``Scenes/``)."""
     root = dataset.root

@@ -24,8 +24,7 @@ from roigd.data.torch_dataset import GraspTorchDataset, LabelMap, collate
 from roigd.errors import UsageError
 from roigd.evaluation.predictions import Detection, ImagePredictions, write_predictions
 from roigd.evaluation.scoring import ScoreResult, score
-from roigd.robot.defaults import DEFAULT_OPENING_MARGIN
-from roigd.robot.finger_room import FingerRoom, RoomCheck
+from roigd.robot.finger_room import FingerRoom, RoomCheck, asked_finger_room
 from roigd.train.checkpoint import LoadedModel, load_model
 
 DEFAULT_CHECKPOINT = Path(roigd.__file__).resolve().parent / "weights" / "default.pt"
@@ -144,13 +143,7 @@ class EvalRequest:
 
     def finger_room(self) -> FingerRoom | None:
         """The finger-room check asked for, or None (UsageError for a margin without the check)."""
-        if self.max_blockage is None:
-            if self.opening_margin is not None:
-                raise UsageError("an opening margin (--opening-margin) is for the finger-room check: "
-                                 "give --max-blockage too")
-            return None
-        margin = DEFAULT_OPENING_MARGIN if self.opening_margin is None else self.opening_margin
-        return FingerRoom(max_blockage=self.max_blockage, opening_margin=margin)
+        return asked_finger_room(self.max_blockage, self.opening_margin)
 
 
 def class_agnostic(predictions: list[ImagePredictions]) -> list[ImagePredictions]:
