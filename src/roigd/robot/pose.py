@@ -65,13 +65,19 @@ def _number(data: dict, key: str, path: Path) -> float:
     return float(value)
 
 
-def _from_matrix(data: dict, path: Path) -> tuple[float, float, float, float]:
+def _matrix(data: dict, key: str, size: int, path: Path | None) -> np.ndarray:
+    """``data[key]`` as a finite (size, size) float array (DataError naming ``path`` otherwise)."""
     try:
-        K = np.asarray(data["K"], dtype=np.float64)
+        matrix = np.asarray(data[key], dtype=np.float64)
     except (TypeError, ValueError):
-        raise DataError(path, "'K' must be a 3x3 array of numbers") from None
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)):
-        raise DataError(path, f"'K' must be a 3x3 array of finite numbers, got shape {K.shape}")
+        raise DataError(path, f"{key!r} must be a {size}x{size} array of numbers") from None
+    if matrix.shape != (size, size) or not np.all(np.isfinite(matrix)):
+        raise DataError(path, f"{key!r} must be a {size}x{size} array of finite numbers, got shape {matrix.shape}")
+    return matrix
+
+
+def _from_matrix(data: dict, path: Path) -> tuple[float, float, float, float]:
+    K = _matrix(data, "K", 3, path)
     if K[0, 1] != 0 or K[1, 0] != 0 or not np.allclose(K[2], [0.0, 0.0, 1.0]):
         raise DataError(path, "'K' must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (no skew)")
     return float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
@@ -118,12 +124,7 @@ def extrinsics_from_dict(data: object, path: str | Path | None = None) -> np.nda
     path = Path(path) if path is not None else None
     if not isinstance(data, dict) or "cam_to_world" not in data:
         raise DataError(path, 'extrinsics must be a JSON object {"cam_to_world": 4x4 array}')
-    try:
-        T = np.asarray(data["cam_to_world"], dtype=np.float64)
-    except (TypeError, ValueError):
-        raise DataError(path, "'cam_to_world' must be a 4x4 array of numbers") from None
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise DataError(path, f"'cam_to_world' must be a 4x4 array of finite numbers, got shape {T.shape}")
+    T = _matrix(data, "cam_to_world", 4, path)
     R = T[:3, :3]
     if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]) or not np.allclose(R.T @ R, np.eye(3), atol=1e-3) \
             or np.linalg.det(R) <= 0:
