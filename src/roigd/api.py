@@ -12,6 +12,14 @@ Usage::
     any_choice = result.best_grasp()       # any object: the highest object score x grasp score
     result.draw().save("table-grasps.png")
 
+    # with depth, the camera's intrinsics and its pose in the robot's frame (z up, the table top at z = 0):
+    # each object's grasps whose fingers would come down on something last (roigd.robot.finger_room)
+    from roigd.robot.finger_room import FingerRoom, SceneView
+    from roigd.robot.pose import load_extrinsics, load_intrinsics
+
+    view = SceneView.of_camera(depth, load_intrinsics("K.json").K, load_extrinsics("T.json"))
+    result = FingerRoom().prefer_free_objects(det("table.jpg", depth=depth), view)
+
 Images: (H, W, 3) uint8 RGB, (H, W) uint8 grey, (H, W, 4) uint8 RGBA (alpha is
 dropped), a PIL image of any mode, or a path Pillow reads. Depth: (H, W) float
 z-depth in metres (NaN or <= 0 where missing), or a depth file (see

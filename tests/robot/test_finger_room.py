@@ -59,6 +59,7 @@ def test_a_detection_result_gets_each_object_s_free_grasps_first() -> None:
     from tests.robot.test_clearance import _result
 
     result = _result(np.stack([GRASP, ON_TABLE]))
+    assert SceneView.of_camera(_view().depth, K, CAM_TO_WORLD).pose == CAMERA_FRAME_POSE
     for pose in (SceneView(_view().depth, K, CAM_TO_WORLD).pose, CAMERA_FRAME_POSE):  # straight down, or the normal
         view = SceneView(depth=_view().depth, K=K, cam_to_world=CAM_TO_WORLD, pose=pose)
         checked = FingerRoom().prefer_free_objects(result, view)

@@ -106,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
     from roigd.api import ANY_TARGET, Detector, as_depth, as_rgb, check_class_name
     from roigd.evaluation.predictions import to_json_dict, write_predictions
     from roigd.robot.finger_room import SceneView, asked_finger_room
-    from roigd.robot.pose import CAMERA_FRAME_POSE, load_extrinsics, load_intrinsics, result_poses
+    from roigd.robot.pose import load_extrinsics, load_intrinsics, result_poses
     from roigd.viz import save_png
 
     _check_args(args)
@@ -127,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
             intrinsics.check_fits(rgb.shape, args.intrinsics)
         result = detector(rgb, depth=depth)
         if room is not None:
-            view = SceneView(depth=depth, K=intrinsics.K, cam_to_world=cam_to_world, pose=CAMERA_FRAME_POSE)
+            view = SceneView.of_camera(depth, intrinsics.K, cam_to_world)
             result = room.prefer_free_objects(result, view)
         predictions.append(result.to_predictions(path.stem))
         if intrinsics is not None:

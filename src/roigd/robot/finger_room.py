@@ -43,6 +43,7 @@ from roigd.model.cascade import Cascade
 from roigd.model.reach import prefer_reachable
 from roigd.robot.clearance import grasp_blockages
 from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_OPENING_MARGIN
+from roigd.robot.pose import CAMERA_FRAME_POSE
 from roigd.synth.pose import PoseConfig
 from roigd.synth.writer import SCENES_DIR, read_scene_record
 
@@ -60,6 +61,12 @@ class SceneView:
     K: np.ndarray
     cam_to_world: np.ndarray
     pose: PoseConfig = PoseConfig()
+
+    @classmethod
+    def of_camera(cls, depth: np.ndarray, K: np.ndarray, cam_to_world: np.ndarray) -> "SceneView":
+        """A real camera's view: its grasps posed as :func:`roigd.robot.pose.camera_grasp_pose` poses them
+        (against the surface normal), so the check sees the poses ``roigd predict`` reports."""
+        return cls(depth=depth, K=K, cam_to_world=cam_to_world, pose=CAMERA_FRAME_POSE)
 
 
 @dataclass(frozen=True)
