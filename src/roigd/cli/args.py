@@ -11,6 +11,7 @@ from pathlib import Path
 
 from roigd.data.registry import FORMATS
 from roigd.evaluation.metrics import RANKINGS
+from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_OPENING_MARGIN
 
 DEFAULT_CHECKPOINT_HELP = "checkpoint file (default: the shipped default model)"
 
@@ -36,6 +37,20 @@ def add_reach_arg(parser: argparse.ArgumentParser) -> None:
                         help="pass over grasps whose centre lies less than M metres above the table, read from "
                              "the depth image (then needed), e.g. 0.006 for the synthetic gripper; "
                              "default: off, as in the paper")
+
+
+def add_finger_room_args(parser: argparse.ArgumentParser, needs: str, cascade_note: str = "") -> None:
+    """``--max-blockage M`` and ``--opening-margin M``: the finger-room check (:mod:`roigd.robot.finger_room`).
+
+    needs: what the check needs, in the help; cascade_note: what it does to a cascade, if anything.
+    """
+    parser.add_argument("--max-blockage", type=float, metavar="M",
+                        help=f"finger-room check (beyond the paper; default off; needs {needs}): put each object's "
+                             "grasps whose fingers would come down on a surface more than M metres above their "
+                             f"tips' target last{cascade_note}, e.g. {DEFAULT_MAX_BLOCKAGE:g} as the simulated robot")
+    parser.add_argument("--opening-margin", type=float, metavar="M",
+                        help="with --max-blockage: metres the gripper opens beyond a grasp's width "
+                             f"(default {DEFAULT_OPENING_MARGIN:g})")
 
 
 def add_rank_arg(parser: argparse.ArgumentParser) -> None:

@@ -5,11 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from roigd.cli.args import add_checkpoint_arg, add_data_args, add_rank_arg, add_reach_arg
+from roigd.cli.args import add_checkpoint_arg, add_data_args, add_finger_room_args, add_rank_arg, add_reach_arg
 from roigd.cli.output import emit_json
 from roigd.cli.score import format_result
 from roigd.data.registry import open_dataset
-from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_OPENING_MARGIN
 
 DEFAULT_EVAL_SPLIT = {"vmrd": "test", "cornell": "iw-0-test", "jacquard": "iw-0-test"}
 """The split evaluated when none is named."""
@@ -28,15 +27,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--batch-size", type=int, default=1, help="images per forward pass (default: 1)")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device (default: cpu)")
     add_reach_arg(parser)
-    parser.add_argument("--max-blockage", type=float, metavar="M",
-                        help="finger-room check (beyond the paper; default off): put each object's grasps whose "
-                             "fingers would come down on a surface more than M metres above their tips' target "
-                             f"last (the cascade: take the closest free candidate), e.g. {DEFAULT_MAX_BLOCKAGE:g} as "
-                             "the simulated robot; needs each scene's depth and camera (Depth/, Scenes/ of `roigd "
-                             "synth`)")
-    parser.add_argument("--opening-margin", type=float, metavar="M",
-                        help="with --max-blockage: metres the gripper opens beyond a grasp's width "
-                             f"(default {DEFAULT_OPENING_MARGIN:g})")
+    add_finger_room_args(parser, "each scene's depth and camera, Depth/ and Scenes/ of `roigd synth`",
+                         " (the cascade: take the closest free candidate)")
     add_rank_arg(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     parser.set_defaults(func=run)

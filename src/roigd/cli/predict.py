@@ -37,10 +37,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from roigd.cli.args import add_checkpoint_arg, add_reach_arg
+from roigd.cli.args import add_checkpoint_arg, add_finger_room_args, add_reach_arg
 from roigd.cli.output import emit_json, format_table
 from roigd.errors import UsageError
-from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_OPENING_MARGIN
 
 if TYPE_CHECKING:
     from roigd.api import DetectionResult
@@ -61,13 +60,7 @@ def register(subparsers) -> None:
     parser.add_argument("--extrinsics", type=Path, metavar="T.json",
                         help='camera pose in a robot frame {"cam_to_world": 4x4} (metres; the robot frame\'s z up, '
                              'the table top at z = 0): poses in that frame instead of the camera\'s')
-    parser.add_argument("--max-blockage", type=float, metavar="M",
-                        help="finger-room check (needs --depth, --intrinsics, --extrinsics): put each object's "
-                             "grasps whose fingers would come down on a surface more than M metres above their "
-                             f"tips' target last, e.g. {DEFAULT_MAX_BLOCKAGE:g} as the simulated robot")
-    parser.add_argument("--opening-margin", type=float, metavar="M",
-                        help="with --max-blockage: metres the gripper opens beyond a grasp's width "
-                             f"(default {DEFAULT_OPENING_MARGIN:g})")
+    add_finger_room_args(parser, "--depth, --intrinsics and --extrinsics")
     add_checkpoint_arg(parser)
     parser.add_argument("--out", type=Path, metavar="DIR", help="write DIR/<stem>.png and DIR/predictions.json")
     parser.add_argument("--min-score", type=float, default=0.3, help="objects drawn and listed from this score (0.3)")
