@@ -18,7 +18,7 @@ Usage::
     from roigd.robot.pose import load_extrinsics, load_intrinsics
 
     view = SceneView.of_camera(depth, load_intrinsics("K.json").K, load_extrinsics("T.json"))
-    result = FingerRoom().prefer_free_objects(det("table.jpg", depth=depth), view)
+    result = FingerRoom().prefer_free_objects(det("table.jpg", depth=depth), view).result
 
 Images: (H, W, 3) uint8 RGB, (H, W) uint8 grey, (H, W, 4) uint8 RGBA (alpha is
 dropped), a PIL image of any mode, or a path Pillow reads. Depth: (H, W) float

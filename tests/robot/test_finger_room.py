@@ -62,13 +62,15 @@ def test_a_detection_result_gets_each_object_s_free_grasps_first() -> None:
     assert SceneView.of_camera(_view().depth, K, CAM_TO_WORLD).pose == CAMERA_FRAME_POSE
     for pose in (SceneView(_view().depth, K, CAM_TO_WORLD).pose, CAMERA_FRAME_POSE):  # straight down, or the normal
         view = SceneView(depth=_view().depth, K=K, cam_to_world=CAM_TO_WORLD, pose=pose)
-        checked = FingerRoom().prefer_free_objects(result, view)
+        answer = FingerRoom().prefer_free_objects(result, view)
+        checked = answer.result
         np.testing.assert_allclose(checked.objects[0].grasps, np.stack([ON_TABLE, GRASP]))
         np.testing.assert_allclose(checked.objects[0].grasp_scores, [0.6, 0.0])
         blockage = FingerRoom().blockages(checked.objects[0].grasps, view)
         assert blockage[0] <= 0.005 < blockage[1]
+        np.testing.assert_array_equal(answer.blockages[0], blockage)  # in the new order
     alone = SceneView(depth=_table_with_boxes(TARGET), K=K, cam_to_world=CAM_TO_WORLD)
-    unchanged = FingerRoom().prefer_free_objects(result, alone).objects[0]
+    unchanged = FingerRoom().prefer_free_objects(result, alone).result.objects[0]
     np.testing.assert_allclose(unchanged.grasps, result.objects[0].grasps)
     np.testing.assert_allclose(unchanged.grasp_scores, result.objects[0].grasp_scores)
 

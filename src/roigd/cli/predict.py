@@ -43,7 +43,6 @@ from roigd.errors import UsageError
 
 if TYPE_CHECKING:
     from roigd.api import DetectionResult
-    from roigd.robot.finger_room import FingerRoom, SceneView
     from roigd.robot.pose import Intrinsics
 
 
@@ -120,13 +119,13 @@ def run(args: argparse.Namespace) -> int:
             intrinsics.check_fits(rgb.shape, args.intrinsics)
         result = detector(rgb, depth=depth)
         if room is not None:
-            view = SceneView.of_camera(depth, intrinsics.K, cam_to_world)
-            result = room.prefer_free_objects(result, view)
+            checked = room.prefer_free_objects(result, SceneView.of_camera(depth, intrinsics.K, cam_to_world))
+            result = checked.result
         predictions.append(result.to_predictions(path.stem))
         if intrinsics is not None:
             poses[path.stem] = result_poses(result.objects, depth, intrinsics, cam_to_world, source=args.depth[k])
             if room is not None:
-                add_blockages(poses[path.stem], result, room, view)
+                add_blockages(poses[path.stem], checked.blockages)
         if args.target is not None:
             targets[path.stem] = target_record(result, args.target, args.min_score,
                                                depth if intrinsics is not None else None, intrinsics,
@@ -153,10 +152,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_blockages(poses: list[list[dict | None]], result: DetectionResult, room: FingerRoom, view: SceneView) -> None:
-    """Write each grasp's finger-room ``blockage`` (metres; None where nothing was seen) into its pose dict."""
-    for obj, object_poses in zip(result.objects, poses):
-        for pose, blockage in zip(object_poses, room.blockages(obj.grasps, view)):
+def add_blockages(poses: list[list[dict | None]], blockages: list[np.ndarray]) -> None:
+    """Write each grasp's finger-room ``blockage`` (metres; None where nothing was seen) into its pose dict
+    (``blockages``: per object (G,), parallel to ``poses``)."""
+    for object_poses, object_blockages in zip(poses, blockages):
+        for pose, blockage in zip(object_poses, object_blockages):
             if pose is not None:
                 pose["blockage"] = float(blockage) if np.isfinite(blockage) else None
 

@@ -80,12 +80,18 @@ def prefer_reachable(grasps: Tensor, scores: Tensor, ok: Tensor, k: int | None =
     without a reachable grasp keeps its grasps and scores. Returns grasps
     (N, K, 5) and scores (N, K), K = min(k, C) (``k`` None: C), best first.
     """
-    demote = ~ok & ok.any(dim=1, keepdim=True)
-    scores = scores.masked_fill(demote, 0.0)
-    order = torch.sort(scores, dim=1, descending=True, stable=True).indices
+    order, scores = reachable_order(scores, ok)
     if k is not None:
         order = order[:, :k]
     return torch.gather(grasps, 1, order[..., None].expand(-1, -1, 5)), torch.gather(scores, 1, order)
+
+
+def reachable_order(scores: Tensor, ok: Tensor) -> tuple[Tensor, Tensor]:
+    """The order of :func:`prefer_reachable`: indices (N, C) into each object's grasps, and the scores
+    (N, C) in the old order with the unreachable ones 0 (scores (N, C) best first, ok (N, C) bool)."""
+    demote = ~ok & ok.any(dim=1, keepdim=True)
+    scores = scores.masked_fill(demote, 0.0)
+    return torch.sort(scores, dim=1, descending=True, stable=True).indices, scores
 
 
 def reach_checked(output: dict[str, Tensor], image: Tensor, config: ModelConfig,

@@ -40,7 +40,7 @@ from roigd.data.base import GraspDataset
 from roigd.data.vmrd import DEPTH_DIR
 from roigd.errors import DataError, UsageError
 from roigd.model.cascade import Cascade
-from roigd.model.reach import prefer_reachable
+from roigd.model.reach import prefer_reachable, reachable_order
 from roigd.robot.clearance import grasp_blockages
 from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_OPENING_MARGIN
 from roigd.robot.pose import CAMERA_FRAME_POSE
@@ -70,6 +70,16 @@ class SceneView:
 
 
 @dataclass(frozen=True)
+class FreeFirst:
+    """:meth:`FingerRoom.prefer_free_objects`' answer: the result with each object's free grasps first, and
+    for each object (G,) the blockages (metres, :func:`roigd.robot.clearance.grasp_blockages`) of its grasps
+    in that order."""
+
+    result: "DetectionResult"
+    blockages: list[np.ndarray]
+
+
+@dataclass(frozen=True)
 class FingerRoom:
     """The check's settings, metres (module docstring)."""
 
@@ -86,23 +96,30 @@ class FingerRoom:
         return grasp_blockages(np.asarray(grasps, dtype=np.float64).reshape(-1, 5), view.depth, view.K,
                                view.cam_to_world, self.opening_margin, pose_config=view.pose)
 
+    def is_free(self, blockages: np.ndarray) -> np.ndarray:
+        """Bool, the shape of ``blockages`` (metres; NaN: nothing to check): which leave room for the fingers."""
+        return ~(blockages > self.max_blockage)
+
     def free(self, grasps: Tensor, view: SceneView) -> Tensor:
         """Bool (...,): which grasps (..., 5), in the view's pixels, leave room for both fingers."""
-        blockage = self.blockages(grasps.detach().cpu().double().numpy(), view)
-        return torch.from_numpy(~(blockage > self.max_blockage)).reshape(grasps.shape[:-1]).to(grasps.device)
+        free = self.is_free(self.blockages(grasps.detach().cpu().double().numpy(), view))
+        return torch.from_numpy(free).reshape(grasps.shape[:-1]).to(grasps.device)
 
-    def prefer_free_objects(self, result: "DetectionResult", view: SceneView) -> "DetectionResult":
-        """A :class:`roigd.api.DetectionResult` with each object's free grasps first (as :meth:`prefer_free`)."""
-        objects = []
+    def prefer_free_objects(self, result: "DetectionResult", view: SceneView) -> FreeFirst:
+        """A :class:`roigd.api.DetectionResult` with each object's free grasps first (as :meth:`prefer_free`),
+        and each object's grasps' blockages in their new order."""
+        objects, blockages = [], []
         for obj in result.objects:
-            if not len(obj.grasps):
-                objects.append(obj)
-                continue
-            grasps = torch.tensor(np.asarray(obj.grasps))
-            grasps, scores = prefer_reachable(grasps[None], torch.tensor(np.asarray(obj.grasp_scores))[None],
-                                              self.free(grasps, view)[None])
-            objects.append(replace(obj, grasps=grasps[0].numpy(), grasp_scores=scores[0].numpy()))
-        return replace(result, objects=objects)
+            blockage = self.blockages(obj.grasps, view)
+            if len(obj.grasps):
+                free = torch.from_numpy(self.is_free(blockage))[None]
+                order, scores = reachable_order(torch.tensor(np.asarray(obj.grasp_scores))[None], free)
+                order = order[0].numpy()
+                blockage = blockage[order]
+                obj = replace(obj, grasps=np.asarray(obj.grasps)[order], grasp_scores=scores[0].numpy()[order])
+            objects.append(obj)
+            blockages.append(blockage)
+        return FreeFirst(result=replace(result, objects=objects), blockages=blockages)
 
     def prefer_free(self, output: dict[str, Tensor], view: SceneView) -> dict[str, Tensor]:
         """One image's eval output (``grasps`` (N, K, 5), ``grasp_scores`` (N, K)) with each object's free
