@@ -43,7 +43,7 @@ from roigd.model.cascade import Cascade
 from roigd.model.reach import prefer_reachable, reachable_order
 from roigd.robot.clearance import grasp_blockages
 from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_OPENING_MARGIN
-from roigd.robot.pose import CAMERA_FRAME_POSE
+from roigd.robot.pose import CAMERA_FRAME_POSE, matrix_field
 from roigd.synth.pose import PoseConfig
 from roigd.synth.writer import SCENES_DIR, read_scene_record
 
@@ -154,16 +154,8 @@ def scene_view(dataset: GraspDataset, image_id: str) -> SceneView:
     """The depth and camera of image ``image_id`` (DataError naming the file when either is missing or bad)."""
     record = read_scene_record(dataset.root, image_id)
     path = dataset.root / SCENES_DIR / f"{image_id}.json"
-    try:
-        camera = record["camera"]
-        K = np.asarray(camera["K"], dtype=np.float64)
-        cam_to_world = np.asarray(camera["cam_to_world"], dtype=np.float64)
-    except (KeyError, TypeError, ValueError):
-        raise DataError(path, "camera.K and camera.cam_to_world are needed (numbers)") from None
-    finite = np.isfinite(K).all() and np.isfinite(cam_to_world).all()
-    if K.shape != (3, 3) or cam_to_world.shape != (4, 4) or not finite:
-        raise DataError(path, f"camera.K must be 3x3 and camera.cam_to_world 4x4 finite numbers, got "
-                              f"{'x'.join(map(str, K.shape))} and {'x'.join(map(str, cam_to_world.shape))}")
+    camera = record.get("camera") if isinstance(record, dict) else None
+    K, cam_to_world = matrix_field(camera, "K", 3, path), matrix_field(camera, "cam_to_world", 4, path)
     depth = dataset.load_sample(image_id).depth
     if depth is None:
         raise DataError(dataset.root / DEPTH_DIR / f"{image_id}.png", "no depth image for this scene")

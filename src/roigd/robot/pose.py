@@ -65,8 +65,10 @@ def _number(data: dict, key: str, path: Path) -> float:
     return float(value)
 
 
-def _matrix(data: dict, key: str, size: int, path: Path | None) -> np.ndarray:
+def matrix_field(data: object, key: str, size: int, path: Path | None) -> np.ndarray:
     """``data[key]`` as a finite (size, size) float array (DataError naming ``path`` otherwise)."""
+    if not isinstance(data, dict) or key not in data:
+        raise DataError(path, f"{key!r} is needed (a {size}x{size} array of numbers)")
     try:
         matrix = np.asarray(data[key], dtype=np.float64)
     except (TypeError, ValueError):
@@ -77,7 +79,7 @@ def _matrix(data: dict, key: str, size: int, path: Path | None) -> np.ndarray:
 
 
 def _from_matrix(data: dict, path: Path) -> tuple[float, float, float, float]:
-    K = _matrix(data, "K", 3, path)
+    K = matrix_field(data, "K", 3, path)
     if K[0, 1] != 0 or K[1, 0] != 0 or not np.allclose(K[2], [0.0, 0.0, 1.0]):
         raise DataError(path, "'K' must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (no skew)")
     return float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
@@ -124,7 +126,7 @@ def extrinsics_from_dict(data: object, path: str | Path | None = None) -> np.nda
     path = Path(path) if path is not None else None
     if not isinstance(data, dict) or "cam_to_world" not in data:
         raise DataError(path, 'extrinsics must be a JSON object {"cam_to_world": 4x4 array}')
-    T = _matrix(data, "cam_to_world", 4, path)
+    T = matrix_field(data, "cam_to_world", 4, path)
     R = T[:3, :3]
     if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]) or not np.allclose(R.T @ R, np.eye(3), atol=1e-3) \
             or np.linalg.det(R) <= 0:
