@@ -43,7 +43,7 @@ from roigd.data.torch_dataset import AGNOSTIC_NAME, LabelMap, compose_input
 from roigd.errors import DataError, UsageError
 from roigd.evaluation.predictions import Detection, ImagePredictions, joint_pick
 from roigd.model.fold import fold_frozen_batch_norm
-from roigd.train.checkpoint import LoadedModel, load_model
+from roigd.train.checkpoint import LoadedModel, inference_changes, load_model
 from roigd.train.evaluate import resolve_checkpoint, to_image_predictions
 
 GRASP_SCORE_THRESHOLD = 0.5
@@ -287,7 +287,8 @@ class Detector:
 
     @classmethod
     def load(cls, path: str | Path | None = None, device: str | torch.device = "cpu",
-             min_grasp_height: float | None = None, fold_batch_norm: bool = False) -> "Detector":
+             min_grasp_height: float | None = None, fold_batch_norm: bool = False,
+             test_flips: tuple[str, ...] | None = None) -> "Detector":
         """Load a checkpoint (None: the shipped default model; UsageError if not installed).
 
         min_grasp_height: metres; pass over grasps whose centre lies less than
@@ -296,8 +297,11 @@ class Detector:
         fold_batch_norm: fold the backbone's frozen batch norm into its
             convolutions (:mod:`roigd.model.fold`): the same detections (to
             about 1e-4 px), a faster network on a CPU; off by default.
+        test_flips: average the grasp head over the image and these mirror
+            images of it (some of ``"h"``, ``"v"``, ``"hv"``;
+            :mod:`roigd.model.test_flips`); None: the checkpoint's setting (off).
         """
-        changes = None if min_grasp_height is None else {"grasp_min_height": min_grasp_height}
+        changes = inference_changes(min_grasp_height, test_flips)
         loaded = load_model(resolve_checkpoint(path), device=device, changes=changes)
         if fold_batch_norm:
             fold_frozen_batch_norm(loaded.model)

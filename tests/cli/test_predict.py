@@ -186,3 +186,15 @@ def test_robot_frame_errors(files, capsys, extra, message):
     assert main(["predict", str(root / "a.png"), *args, "--checkpoint", str(ckpt)]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+def test_test_flips_keep_the_objects_and_move_the_grasps(files, capsys):
+    root, ckpt = files
+    runs = {}
+    for flips in ("none", "all"):
+        assert main(["predict", str(root / "a.png"), "--checkpoint", str(ckpt), "--min-score", "0",
+                     "--test-flips", flips, "--json"]) == 0
+        runs[flips] = json.loads(capsys.readouterr().out)["images"][0]["detections"]
+    plain, flipped = runs["none"], runs["all"]
+    assert [(d["label"], d["score"], d["box"]) for d in plain] == [(d["label"], d["score"], d["box"]) for d in flipped]
+    assert any(a["grasps"] != b["grasps"] for a, b in zip(plain, flipped))

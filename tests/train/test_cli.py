@@ -7,11 +7,13 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 
 from roigd.cli.main import main
 from roigd.errors import UsageError
+from roigd.evaluation.predictions import read_predictions
 from roigd.model.config import ModelConfig
 from roigd.model.factory import build_model
 from roigd.train import evaluate as evaluate_module
@@ -58,7 +60,8 @@ def test_eval_predictions_score_the_same_with_roigd_score(trained_run, tiny_vmrd
     assert main(["eval", "--checkpoint", str(trained_run / "latest.pt"), "--data", str(tiny_vmrd),
                  "--format", "vmrd", "--split", "test", "--predictions", str(preds), "--json"]) == 0
     from_eval = _json_of(capsys)
-    assert from_eval.pop("checks") == {"min_grasp_height": None, "max_blockage": None, "opening_margin": None}
+    assert from_eval.pop("checks") == {"min_grasp_height": None, "max_blockage": None, "opening_margin": None,
+                                       "test_flips": [], "box_test_flips": []}
     written = json.loads(preds.read_text())
     assert sorted(i["image"] for i in written["images"]) == ["0006", "0007", "0008"]
     assert main(["score", "--data", str(tiny_vmrd), "--format", "vmrd", "--split", "test",
@@ -75,7 +78,28 @@ def test_eval_prints_a_table(trained_run, tiny_vmrd, capsys):
     assert main(["eval", "--checkpoint", str(trained_run / "latest.pt"), "--data", str(tiny_vmrd),
                  "--format", "vmrd", "--batch-size", "2"]) == 0
     out = capsys.readouterr().out
-    assert "mAP with grasp" in out and "grasp checks: reach check off, finger-room check off" in out
+    assert "mAP with grasp" in out
+    assert "grasp checks: reach check off, finger-room check off, test-time flips off, object flips off" in out
+
+
+def test_eval_with_test_flips_changes_grasps_not_objects(trained_run, tiny_vmrd, tmp_path, capsys):
+    runs = {}
+    for flips in ("none", "h,hv"):
+        preds = tmp_path / f"{flips}.json"
+        assert main(["eval", "--checkpoint", str(trained_run / "latest.pt"), "--data", str(tiny_vmrd),
+                     "--format", "vmrd", "--split", "test", "--test-flips", flips, "--predictions", str(preds),
+                     "--json"]) == 0
+        runs[flips] = (_json_of(capsys), read_predictions(preds))
+    assert runs["h,hv"][0]["checks"]["test_flips"] == ["h", "hv"]
+    assert runs["none"][0]["map_object"] == runs["h,hv"][0]["map_object"]
+    plain, flipped = runs["none"][1], runs["h,hv"][1]
+    assert [d.score for p in plain.values() for d in p.detections] == \
+        [d.score for p in flipped.values() for d in p.detections]
+    assert any(not np.array_equal(a.grasps, b.grasps) for image in plain
+               for a, b in zip(plain[image].detections, flipped[image].detections))
+    with pytest.raises(SystemExit) as refused:
+        main(["eval", "--data", str(tiny_vmrd), "--format", "vmrd", "--test-flips", "h,x"])
+    assert refused.value.code == 2 and "--test-flips" in capsys.readouterr().err
 
 
 def test_no_checkpoint_and_no_default_is_a_usage_error(tmp_path, monkeypatch, tiny_vmrd, capsys):

@@ -1,5 +1,5 @@
 """Options several commands share, spelled once: ``--data`` / ``--format``, ``--checkpoint``,
-``--min-grasp-height`` and ``--rank``.
+``--min-grasp-height``, the finger-room check, ``--test-flips`` and ``--rank``.
 
 Imports no torch (parsers are built before any command runs).
 """
@@ -11,6 +11,7 @@ from pathlib import Path
 
 from roigd.data.registry import FORMATS
 from roigd.evaluation.metrics import RANKINGS
+from roigd.model.config import TEST_FLIPS
 from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_OPENING_MARGIN
 
 DEFAULT_CHECKPOINT_HELP = "checkpoint file (default: the shipped default model)"
@@ -37,6 +38,33 @@ def add_reach_arg(parser: argparse.ArgumentParser) -> None:
                         help="pass over grasps whose centre lies less than M metres above the table, read from "
                              "the depth image (then needed), e.g. 0.006 for the synthetic gripper; "
                              "default: off, as in the paper")
+
+
+def parse_test_flips(text: str) -> tuple[str, ...]:
+    """``--test-flips`` value: ``none``, ``all`` or a comma list of h, v, hv -> a tuple of flips."""
+    if text == "none":
+        return ()
+    if text == "all":
+        return TEST_FLIPS
+    flips = tuple(part.strip() for part in text.split(","))
+    if any(f not in TEST_FLIPS for f in flips) or len(set(flips)) != len(flips):
+        raise argparse.ArgumentTypeError(f"expected none, all or distinct values of h, v, hv "
+                                         f"separated by commas, got {text!r}")
+    return flips
+
+
+def add_test_flips_arg(parser: argparse.ArgumentParser) -> None:
+    """``--test-flips F`` and ``--box-test-flips F``: test-time flips of the grasp head and of the object head
+    (:mod:`roigd.model.test_flips`)."""
+    parser.add_argument("--test-flips", type=parse_test_flips, metavar="F",
+                        help="average the grasp head over the image and its mirror images (beyond the paper): "
+                             "all, or a comma list of h (left-right), v (up-down), hv (both); one more backbone "
+                             "pass each; the objects stay those of the image itself; default: the "
+                             "checkpoint's setting (off)")
+    parser.add_argument("--box-test-flips", type=parse_test_flips, metavar="F",
+                        help="the same for the object head (class scores and boxes, the proposals mirrored "
+                             "with the image); the backbone passes are shared with --test-flips; default: the "
+                             "checkpoint's setting (off)")
 
 
 def add_finger_room_args(parser: argparse.ArgumentParser, needs: str, cascade_note: str = "") -> None:

@@ -5,7 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from roigd.cli.args import add_checkpoint_arg, add_data_args, add_finger_room_args, add_rank_arg, add_reach_arg
+from roigd.cli.args import (
+    add_checkpoint_arg,
+    add_data_args,
+    add_finger_room_args,
+    add_rank_arg,
+    add_reach_arg,
+    add_test_flips_arg,
+)
 from roigd.cli.output import emit_json
 from roigd.cli.score import format_result
 from roigd.data.registry import open_dataset
@@ -29,6 +36,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_reach_arg(parser)
     add_finger_room_args(parser, "each scene's depth and camera, Depth/ and Scenes/ of `roigd synth`",
                          " (the cascade: take the closest free candidate)")
+    add_test_flips_arg(parser)
     add_rank_arg(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     parser.set_defaults(func=run)
@@ -41,7 +49,8 @@ def run(args: argparse.Namespace) -> int:
     split = args.split or DEFAULT_EVAL_SPLIT.get(args.format, "all")
     request = EvalRequest(checkpoint=args.checkpoint, split=split, predictions_path=args.predictions,
                           batch_size=args.batch_size, device=args.device, min_grasp_height=args.min_grasp_height,
-                          rank=args.rank, max_blockage=args.max_blockage, opening_margin=args.opening_margin)
+                          rank=args.rank, max_blockage=args.max_blockage, opening_margin=args.opening_margin,
+                          test_flips=args.test_flips, box_test_flips=args.box_test_flips)
     result = evaluate(dataset, request)
     if args.json:
         emit_json({**result.score.to_dict(), "checks": result.checks})
@@ -51,10 +60,12 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def checks_line(checks: dict[str, float | None]) -> str:
+def checks_line(checks: dict) -> str:
     """One line for people: which grasp checks were on (:attr:`roigd.train.evaluate.EvalResult.checks`)."""
     reach = checks["min_grasp_height"]
     parts = ["reach check " + ("off" if reach is None else f"{reach:g} m"),
              "finger-room check " + ("off" if checks["max_blockage"] is None else
-                                     f"{checks['max_blockage']:g} m (opening margin {checks['opening_margin']:g} m)")]
+                                     f"{checks['max_blockage']:g} m (opening margin {checks['opening_margin']:g} m)"),
+             "test-time flips " + (",".join(checks["test_flips"]) or "off"),
+             "object flips " + (",".join(checks["box_test_flips"]) or "off")]
     return "grasp checks: " + ", ".join(parts)

@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from roigd.cli.args import add_checkpoint_arg, add_finger_room_args, add_reach_arg
+from roigd.cli.args import add_checkpoint_arg, add_finger_room_args, add_reach_arg, add_test_flips_arg
 from roigd.cli.output import emit_json, format_table
 from roigd.errors import UsageError
 
@@ -70,6 +70,7 @@ def register(subparsers) -> None:
                              "--min-score has the highest object score x grasp score")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device (default: cpu)")
     add_reach_arg(parser)
+    add_test_flips_arg(parser)
     parser.add_argument("--fold-bn", action="store_true",
                         help="fold the backbone's frozen batch norm into its convolutions: the same detections, "
                              "a faster network on a CPU (about a third off the default model's time here)")
@@ -106,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     cam_to_world = load_extrinsics(args.extrinsics) if args.extrinsics is not None else None
     room = asked_finger_room(args.max_blockage, args.opening_margin)
     detector = Detector.load(args.checkpoint, device=args.device, min_grasp_height=args.min_grasp_height,
-                             fold_batch_norm=args.fold_bn)
+                             fold_batch_norm=args.fold_bn, test_flips=args.test_flips)
     if args.target not in (None, ANY_TARGET):  # before any image is read: grasp_for would say so on the first
         check_class_name(args.target, detector.class_names, "--target")
     if args.target == ANY_TARGET and ANY_TARGET in detector.class_names:

@@ -25,6 +25,7 @@ DEPTH_ENCODINGS = ("standardised", "height")
 OBJECT_HEADS = ("res5", "light")
 CASCADE_GRASP_RULES = ("closest", "best-of-closest")
 NORM_LAYERS = ("auto", "frozen_bn", "bn", "gn")
+TEST_FLIPS = ("h", "v", "hv")
 
 #: ImageNet statistics of the RGB channels (torchvision's).
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -131,6 +132,17 @@ class ModelConfig:
             table (from the input's depth channel, which it then needs in
             any input mode) are passed over by ROI-GD, FCGN and the cascade
             (:mod:`roigd.model.reach`). Not used in training.
+        grasp_test_flips: ``()`` (off, the paper) or some of ``"h"``, ``"v"``,
+            ``"hv"``: at inference the grasp head's outputs are averaged over
+            the input and these mirror images of it (one more backbone pass
+            each; ROI-GD's objects stay those of the input; FCGN and the
+            cascade's grasps likewise; :mod:`roigd.model.test_flips`). Not
+            used in training.
+        box_test_flips: the same for the object head: its class logits and
+            box deltas averaged over the input and these mirror images, the
+            proposals mirrored with it (ROI-GD, Faster R-CNN and the cascade's
+            detector; the backbone passes are shared with
+            ``grasp_test_flips``). Not used in training.
 
     FCGN and the cascade
         fcgn_top_k: grasps FCGN returns per image, best first.
@@ -196,6 +208,8 @@ class ModelConfig:
     grasp_residual_blocks: int = 3
     grasp_head_channels: int | None = None
     grasp_min_height: float | None = None
+    grasp_test_flips: tuple[str, ...] = ()
+    box_test_flips: tuple[str, ...] = ()
 
     fcgn_top_k: int = 100
     cascade_grasp_thresh: float = 0.25
@@ -234,6 +248,12 @@ class ModelConfig:
         if self.grasp_min_height is not None and not 0.0 < float(self.grasp_min_height) <= 0.1:
             raise UsageError(f"model config: grasp_min_height must be in (0, 0.1] metres or None, "
                              f"got {self.grasp_min_height}")
+        for name in ("grasp_test_flips", "box_test_flips"):
+            flips = getattr(self, name)
+            if (not isinstance(flips, tuple) or any(f not in TEST_FLIPS for f in flips)
+                    or len(set(flips)) != len(flips)):
+                raise UsageError(f"model config: {name} must be a tuple of distinct values of "
+                                 f"{', '.join(TEST_FLIPS)}, got {flips!r}")
         if any(v is not None and len(v) != 3 for v in (self.image_mean, self.image_std)):
             raise UsageError("model config: image_mean and image_std need 3 values (R, G, B)")
 

@@ -17,6 +17,7 @@ paper's alpha = 10.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -32,6 +33,7 @@ from roigd.errors import UsageError
 from roigd.model.backbone import BackboneParts, build_backbone
 from roigd.model.config import ModelConfig
 from roigd.model.object_head import build_object_head
+from roigd.model.test_flips import MirrorViews, flip_averaged, unflip_box_output
 from roigd.model.transform import GraspRCNNTransform
 
 FEATURE_NAME = "0"
@@ -124,6 +126,33 @@ def select_detections(roi_heads: RoIHeads, class_logits: Tensor, box_regression:
         keep = keep[: roi_heads.detections_per_img]
         out.append(Detections(boxes=boxes[keep], labels=labels[keep], scores=scores[keep], roi_index=rois[keep]))
     return out
+
+
+def detect_objects(roi_heads: RoIHeads, features: dict[str, Tensor], proposals: list[Tensor],
+                   image_sizes: list[tuple[int, int]], views: MirrorViews | None = None,
+                   flips: Sequence[str] = ()) -> tuple[Tensor, list[Detections]]:
+    """The object head on the proposals, then :func:`select_detections` (eval).
+
+    Returns the pooled proposal features (sum R, C4, S, S) and the kept
+    detections of each image. With ``flips`` (and the batch's ``views``) the
+    box head's class logits and box deltas are averaged over the input and
+    those mirror images of it, the proposals mirrored with it
+    (:mod:`roigd.model.test_flips`); without, this is torchvision's
+    ``RoIHeads`` forward in eval.
+    """
+    pooled = roi_heads.box_roi_pool(features, proposals, image_sizes)
+
+    def outputs(flip: str | None) -> tuple[Tensor, Tensor]:
+        if flip is None:
+            return roi_heads.box_predictor(roi_heads.box_head(pooled))
+        mirrored = roi_heads.box_roi_pool({FEATURE_NAME: views.features(flip)}, views.mirrored(proposals, flip),
+                                          image_sizes)
+        return roi_heads.box_predictor(roi_heads.box_head(mirrored))
+
+    if flips and views is None:
+        raise UsageError("box test-time flips need the batch's mirror views")
+    class_logits, box_regression = flip_averaged(outputs, unflip_box_output, flips)
+    return pooled, select_detections(roi_heads, class_logits, box_regression, proposals, image_sizes)
 
 
 def check_targets(targets: list[dict[str, Tensor]] | None, num_classes: int | None,

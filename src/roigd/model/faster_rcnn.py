@@ -15,7 +15,8 @@ from torch import Tensor
 from torchvision.models.detection.generalized_rcnn import GeneralizedRCNN
 
 from roigd.model.config import ModelConfig
-from roigd.model.detector import build_detector_parts, check_targets
+from roigd.model.detector import FEATURE_NAME, build_detector_parts, check_targets, detect_objects
+from roigd.model.test_flips import MirrorViews
 
 
 class FasterRCNNDetector(GeneralizedRCNN):
@@ -33,8 +34,18 @@ class FasterRCNNDetector(GeneralizedRCNN):
         """torchvision's losses (training) or detections with empty grasps (eval)."""
         if self.training:
             check_targets(targets, self.num_classes, need_grasps=False)
-        output = super().forward(images, targets)
-        if self.training:
-            return output
+            return super().forward(images, targets)
+        output = super().forward(images) if not self.config.box_test_flips else self._flip_averaged(images)
         return [{**d, "grasps": d["boxes"].new_zeros((d["boxes"].shape[0], 0, 5)),
                  "grasp_scores": d["scores"].new_zeros((d["scores"].shape[0], 0))} for d in output]
+
+    def _flip_averaged(self, images: list[Tensor]) -> list[dict[str, Tensor]]:
+        """Eval with ``box_test_flips``: the box head averaged over the input and its mirror images."""
+        original_sizes = [(int(img.shape[-2]), int(img.shape[-1])) for img in images]
+        image_list, _ = self.transform(images)
+        features = {FEATURE_NAME: self.backbone(image_list.tensors)}
+        proposals, _ = self.rpn(image_list, features)
+        _, detections = detect_objects(self.roi_heads, features, proposals, image_list.image_sizes,
+                                       MirrorViews(self.backbone, image_list.tensors), self.config.box_test_flips)
+        results = [{"boxes": d.boxes, "labels": d.labels, "scores": d.scores} for d in detections]
+        return self.transform.postprocess(results, image_list.image_sizes, original_sizes)

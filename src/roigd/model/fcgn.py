@@ -21,6 +21,7 @@ A = gh * gw * k anchors, K = ``fcgn_top_k``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import torch
 from torch import Tensor, nn
@@ -32,6 +33,7 @@ from roigd.model.grasp_coder import GraspCoder, scale_grasps
 from roigd.model.grasp_head import GraspHead
 from roigd.model.grasp_targets import assign_grasp_targets, grasp_losses
 from roigd.model.reach import reach_checked
+from roigd.model.test_flips import MirrorViews, flip_averaged, unflip_head_output
 from roigd.model.transform import GraspRCNNTransform
 
 
@@ -101,12 +103,24 @@ class FCGN(nn.Module):
         return out
 
     def _run_head(self, batch: Tensor) -> tuple[Tensor, Tensor, Tensor, tuple[int, int]]:
-        """Head outputs (B, A, 2), (B, A, 5), whole-input ROIs (B, 4) and the C4 grid."""
+        """Head outputs (B, A, 2), (B, A, 5), whole-input ROIs (B, 4) and the C4 grid.
+
+        In eval with ``grasp_test_flips`` the outputs are averaged over the
+        batch and its mirror images (:mod:`roigd.model.test_flips`; the whole
+        input is its own mirror ROI).
+        """
         features = self.backbone(batch)
         grid = (int(features.shape[-2]), int(features.shape[-1]))
         height, width = batch.shape[-2:]
         roi = torch.tensor([0.0, 0.0, float(width), float(height)], dtype=batch.dtype, device=batch.device)
-        class_logits, deltas = self.grasp_head(features)
+        flips = () if self.training else self.config.grasp_test_flips
+
+        views = MirrorViews(self.backbone, batch)
+
+        def outputs(flip: str | None) -> tuple[Tensor, Tensor]:
+            return self.grasp_head(features if flip is None else views.features(flip))
+
+        class_logits, deltas = flip_averaged(outputs, partial(unflip_head_output, grid=grid), flips)
         return class_logits, deltas, roi.expand(batch.shape[0], 4), grid
 
     @staticmethod

@@ -34,6 +34,8 @@ gives exactly the grasps a run on every ROI would keep. The state dict's
 
 from __future__ import annotations
 
+from functools import partial
+
 import torch
 from torch import Tensor
 from torchvision.models.detection.generalized_rcnn import GeneralizedRCNN
@@ -42,12 +44,13 @@ from torchvision.models.detection.roi_heads import fastrcnn_loss
 from roigd.errors import RoigdError
 from roigd.model.backbone import norm_layer_factory
 from roigd.model.config import ModelConfig
-from roigd.model.detector import FEATURE_NAME, Detections, build_detector_parts, check_targets, select_detections
+from roigd.model.detector import FEATURE_NAME, Detections, build_detector_parts, check_targets, detect_objects
 from roigd.model.distill import distillation_loss, frozen_teacher
 from roigd.model.grasp_coder import GraspCoder
 from roigd.model.grasp_head import GraspHead, calibrate_scores, decode_top_grasps
 from roigd.model.grasp_targets import assign_grasp_targets, grasp_losses
 from roigd.model.reach import candidates_per_object, reach_checked
+from roigd.model.test_flips import MirrorViews, flip_averaged, unflip_head_output
 
 
 class ROIGD(GeneralizedRCNN):
@@ -82,7 +85,7 @@ class ROIGD(GeneralizedRCNN):
         proposals, rpn_losses = self.rpn(image_list, features, targets)
         if self.training:
             return {**rpn_losses, **self._training_losses(features, proposals, image_list.image_sizes, targets)}
-        results = self._detect(features, proposals, image_list.image_sizes)
+        results = self._detect(image_list.tensors, features, proposals, image_list.image_sizes)
         results = self.transform.postprocess(results, image_list.image_sizes, original_sizes)
         return [reach_checked(r, image, self.config, self.config.grasp_top_k) for r, image in zip(results, images)]
 
@@ -123,21 +126,33 @@ class ROIGD(GeneralizedRCNN):
             teacher_logits, teacher_deltas = self._teacher[0](pooled)
         return distillation_loss(class_logits, deltas, teacher_logits, teacher_deltas, self.config.grasp_reg_weight)
 
-    def _detect(self, features: dict[str, Tensor], proposals: list[Tensor],
+    def _detect(self, batch: Tensor, features: dict[str, Tensor], proposals: list[Tensor],
                 image_sizes: list[tuple[int, int]]) -> list[dict[str, Tensor]]:
-        heads = self.roi_heads
-        pooled = heads.box_roi_pool(features, proposals, image_sizes)
-        class_logits, box_regression = heads.box_predictor(heads.box_head(pooled))
-        detections = select_detections(heads, class_logits, box_regression, proposals, image_sizes)
-        return self._attach_grasps(pooled, proposals, detections)
+        views = MirrorViews(self.backbone, batch)
+        pooled, detections = detect_objects(self.roi_heads, features, proposals, image_sizes, views,
+                                            self.config.box_test_flips)
+        return self._attach_grasps(views, pooled, proposals, detections, image_sizes)
 
-    def _attach_grasps(self, pooled: Tensor, proposals: list[Tensor],
-                       detections: list[Detections]) -> list[dict[str, Tensor]]:
-        """Run the grasp head on the kept ROIs of all images at once and split per image."""
+    def _attach_grasps(self, views: MirrorViews, pooled: Tensor, proposals: list[Tensor],
+                       detections: list[Detections], image_sizes: list[tuple[int, int]]) -> list[dict[str, Tensor]]:
+        """Run the grasp head on the kept ROIs of all images at once and split per image.
+
+        With ``grasp_test_flips`` its outputs are averaged over the batch and
+        its mirror images (``views``, :mod:`roigd.model.test_flips`).
+        """
         offsets = torch.tensor([0] + [p.shape[0] for p in proposals[:-1]], device=pooled.device).cumsum(0)
         index = torch.cat([d.roi_index + offset for d, offset in zip(detections, offsets)])
         rois = torch.cat(proposals)[index]
-        class_logits, deltas = self.grasp_head(pooled[index])
+        kept = [p[d.roi_index] for p, d in zip(proposals, detections)]
+
+        def outputs(flip: str | None) -> tuple[Tensor, Tensor]:
+            if flip is None:
+                return self.grasp_head(pooled[index])
+            features = {FEATURE_NAME: views.features(flip)}
+            return self.grasp_head(self.roi_heads.box_roi_pool(features, views.mirrored(kept, flip), image_sizes))
+
+        class_logits, deltas = flip_averaged(outputs, partial(unflip_head_output, grid=self.grid),
+                                             self.config.grasp_test_flips)
         top = decode_top_grasps(self.coder, class_logits, deltas, self.coder.anchors(rois, self.grid),
                                 candidates_per_object(self.config))
         scores = calibrate_scores(top.scores, self.config.grasp_score_calibration)

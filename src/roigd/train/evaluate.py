@@ -25,7 +25,7 @@ from roigd.errors import UsageError
 from roigd.evaluation.predictions import Detection, ImagePredictions, write_predictions
 from roigd.evaluation.scoring import ScoreResult, score
 from roigd.robot.finger_room import FingerRoom, RoomCheck, asked_finger_room
-from roigd.train.checkpoint import LoadedModel, load_model
+from roigd.train.checkpoint import LoadedModel, inference_changes, load_model
 
 DEFAULT_CHECKPOINT = Path(roigd.__file__).resolve().parent / "weights" / "default.pt"
 """Where the shipped default model lives (used when no checkpoint is given)."""
@@ -102,14 +102,16 @@ class EvalResult:
 
     checks: the grasp checks the predictions went through, metres (None: off):
     ``min_grasp_height`` (the reach check, the model's setting), ``max_blockage``
-    and ``opening_margin`` (the finger-room check).
+    and ``opening_margin`` (the finger-room check); and ``test_flips`` and
+    ``box_test_flips``, the grasp head's and the object head's test-time flips
+    (lists, empty: off).
     """
 
     predictions: list[ImagePredictions]
     score: ScoreResult
     model_kind: str
     step: int
-    checks: dict[str, float | None]
+    checks: dict[str, float | list[str] | None]
 
 
 @dataclass(frozen=True)
@@ -128,6 +130,10 @@ class EvalRequest:
     max_blockage, opening_margin: metres, the finger-room check on the grasps
         (:mod:`roigd.robot.finger_room`; needs the scenes' depth and cameras);
         ``max_blockage`` None: off (``opening_margin`` None: the robot's default).
+    test_flips: the grasp head's test-time flips (the model's
+        ``grasp_test_flips``, :mod:`roigd.model.test_flips`; ``()`` off); None:
+        the checkpoint's setting (off unless it says otherwise); box_test_flips
+        likewise for the object head (``box_test_flips``).
     """
 
     checkpoint: str | Path | None = None
@@ -140,6 +146,8 @@ class EvalRequest:
     rank: str = "object"
     max_blockage: float | None = None
     opening_margin: float | None = None
+    test_flips: tuple[str, ...] | None = None
+    box_test_flips: tuple[str, ...] | None = None
 
     def finger_room(self) -> FingerRoom | None:
         """The finger-room check asked for, or None (UsageError for a margin without the check)."""
@@ -177,7 +185,9 @@ def evaluate_loaded(loaded: LoadedModel, dataset: GraspDataset, split_ids: Seque
     result = score(dataset, by_id, split_ids, source=request.predictions_path, rank=request.rank)
     checks = {"min_grasp_height": loaded.config.grasp_min_height,
               "max_blockage": None if room is None else room.max_blockage,
-              "opening_margin": None if room is None else room.opening_margin}
+              "opening_margin": None if room is None else room.opening_margin,
+              "test_flips": list(loaded.config.grasp_test_flips),
+              "box_test_flips": list(loaded.config.box_test_flips)}
     return EvalResult(predictions=predictions, score=result, model_kind=loaded.kind, step=loaded.step, checks=checks)
 
 
@@ -185,7 +195,7 @@ def evaluate(dataset: GraspDataset, request: EvalRequest) -> EvalResult:
     """Load the requested checkpoint and evaluate it on ``request.split`` of ``dataset``."""
     if request.batch_size < 1:
         raise UsageError(f"batch size must be >= 1, got {request.batch_size}")
-    changes = None if request.min_grasp_height is None else {"grasp_min_height": request.min_grasp_height}
+    changes = inference_changes(request.min_grasp_height, request.test_flips, request.box_test_flips)
     loaded = load_model(resolve_checkpoint(request.checkpoint), device=request.device, changes=changes)
     split_ids = dataset.split_ids(request.split) if request.split else None
     return evaluate_loaded(loaded, dataset, split_ids, request)
