@@ -288,7 +288,8 @@ class Detector:
     @classmethod
     def load(cls, path: str | Path | None = None, device: str | torch.device = "cpu",
              min_grasp_height: float | None = None, fold_batch_norm: bool = False,
-             test_flips: tuple[str, ...] | None = None) -> "Detector":
+             test_flips: tuple[str, ...] | None = None,
+             box_test_flips: tuple[str, ...] | None = None) -> "Detector":
         """Load a checkpoint (None: the shipped default model; UsageError if not installed).
 
         min_grasp_height: metres; pass over grasps whose centre lies less than
@@ -300,8 +301,9 @@ class Detector:
         test_flips: average the grasp head over the image and these mirror
             images of it (some of ``"h"``, ``"v"``, ``"hv"``;
             :mod:`roigd.model.test_flips`); None: the checkpoint's setting (off).
+        box_test_flips: the same for the object head (class scores and boxes).
         """
-        changes = inference_changes(min_grasp_height, test_flips)
+        changes = inference_changes(min_grasp_height, test_flips, box_test_flips)
         loaded = load_model(resolve_checkpoint(path), device=device, changes=changes)
         if fold_batch_norm:
             fold_frozen_batch_norm(loaded.model)

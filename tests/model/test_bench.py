@@ -61,9 +61,11 @@ def test_cli_times_the_detector_on_a_real_image(shared_data, tiny_checkpoint, tm
     assert detector["image"] == str(image) and detector["objects"] >= 1  # the tiny model keeps every detection
     width, height = (int(v) for v in detector["size"].split("x"))
     assert width > 64 and height > 64  # the real picture, not the random input
+    assert detector["test_flips"] == detector["box_test_flips"] == []
     assert main(["bench", "--size", "64x64", "--runs", "1", "--proposals", "4", "--objects", "1", "--threads", "1",
-                 "--detector", "--checkpoint", str(checkpoint)]) == 0
-    assert "Detector (real weights)" in capsys.readouterr().out
+                 "--detector", "--checkpoint", str(checkpoint), "--test-flips", "h", "--box-test-flips", "all"]) == 0
+    out = capsys.readouterr().out
+    assert "Detector (real weights)" in out and "flips of the grasps h, of the objects h,v,hv" in out
 
 
 def test_fcgn_grasp_head_width_of_its_own() -> None:

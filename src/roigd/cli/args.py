@@ -53,11 +53,11 @@ def parse_test_flips(text: str) -> tuple[str, ...]:
     return flips
 
 
-def add_test_flips_arg(parser: argparse.ArgumentParser) -> None:
+def add_test_flips_arg(parser: argparse.ArgumentParser, note: str = "") -> None:
     """``--test-flips F`` and ``--box-test-flips F``: test-time flips of the grasp head and of the object head
     (:mod:`roigd.model.test_flips`)."""
     parser.add_argument("--test-flips", type=parse_test_flips, metavar="F",
-                        help="average the grasp head over the image and its mirror images (beyond the paper): "
+                        help=f"average the grasp head over the image and its mirror images{note} (beyond the paper): "
                              "all, or a comma list of h (left-right), v (up-down), hv (both); one more backbone "
                              "pass each; the objects stay those of the image itself; default: the "
                              "checkpoint's setting (off)")

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 
 from tqdm import tqdm
 
+from roigd.cli.args import add_test_flips_arg
 from roigd.cli.output import emit_json, format_table
 from roigd.errors import UsageError
 from roigd.model.config import BACKBONES, NORM_LAYERS, OBJECT_HEADS
@@ -53,6 +54,7 @@ def register(subparsers) -> None:
                              "--checkpoint; pre- and post-processing included) on --image or the random input")
     parser.add_argument("--checkpoint", type=Path, help="checkpoint for --detector (default: the shipped model)")
     parser.add_argument("--image", type=Path, help="image for --detector (default: the random input of --size)")
+    add_test_flips_arg(parser, " (with --detector)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(func=run)
 
@@ -105,7 +107,8 @@ def _time_detector(args: argparse.Namespace, settings) -> dict:
     from roigd.train.evaluate import resolve_checkpoint
 
     checkpoint = resolve_checkpoint(args.checkpoint)
-    detector = Detector.load(checkpoint, fold_batch_norm=settings.fold_batch_norm)
+    detector = Detector.load(checkpoint, fold_batch_norm=settings.fold_batch_norm, test_flips=args.test_flips,
+                             box_test_flips=args.box_test_flips)
     if args.image is not None:
         from roigd.data.io import read_rgb
 
@@ -113,14 +116,18 @@ def _time_detector(args: argparse.Namespace, settings) -> dict:
     else:
         image = settings.random_image()
     timing = time_detector(detector, image, runs=settings.runs, warmup=settings.warmup, threads=settings.threads)
-    return {"checkpoint": str(checkpoint), "image": str(args.image) if args.image else "random", **timing}
+    flips = {"test_flips": list(detector.loaded.config.grasp_test_flips),
+             "box_test_flips": list(detector.loaded.config.box_test_flips)}
+    return {"checkpoint": str(checkpoint), "image": str(args.image) if args.image else "random", **flips, **timing}
 
 
 def _detector_report(detector: dict) -> str:
     rows = [["Detector (real weights)", detector["ms"], detector["min_ms"], 1000.0 / detector["ms"],
              detector["objects"]]]
     return (format_table(["call", "ms/image (median)", "ms/image (min)", "images/s", "objects found"], rows)
-            + f"\n{detector['size']} image ({detector['image']}), {detector['checkpoint']}")
+            + f"\n{detector['size']} image ({detector['image']}), {detector['checkpoint']}, test-time flips of the "
+            f"grasps {','.join(detector['test_flips']) or 'off'}, of the objects "
+            f"{','.join(detector['box_test_flips']) or 'off'}")
 
 
 def _fcgn_width(info: dict) -> str:

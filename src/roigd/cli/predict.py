@@ -107,7 +107,8 @@ def run(args: argparse.Namespace) -> int:
     cam_to_world = load_extrinsics(args.extrinsics) if args.extrinsics is not None else None
     room = asked_finger_room(args.max_blockage, args.opening_margin)
     detector = Detector.load(args.checkpoint, device=args.device, min_grasp_height=args.min_grasp_height,
-                             fold_batch_norm=args.fold_bn, test_flips=args.test_flips)
+                             fold_batch_norm=args.fold_bn, test_flips=args.test_flips,
+                             box_test_flips=args.box_test_flips)
     if args.target not in (None, ANY_TARGET):  # before any image is read: grasp_for would say so on the first
         check_class_name(args.target, detector.class_names, "--target")
     if args.target == ANY_TARGET and ANY_TARGET in detector.class_names:
