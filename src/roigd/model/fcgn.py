@@ -114,7 +114,6 @@ class FCGN(nn.Module):
         height, width = batch.shape[-2:]
         roi = torch.tensor([0.0, 0.0, float(width), float(height)], dtype=batch.dtype, device=batch.device)
         flips = () if self.training else self.config.grasp_test_flips
-
         views = MirrorViews(self.backbone, batch)
 
         def outputs(flip: str | None) -> tuple[Tensor, Tensor]:

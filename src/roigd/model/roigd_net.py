@@ -2,7 +2,9 @@
 
 Flow: transform -> ResNet to C4 -> RPN -> RoIAlign (S x S) -> object head ->
 per-class NMS -> grasp head on the kept ROIs only (inference) / on the
-foreground ROIs matched to their objects (training).
+foreground ROIs matched to their objects (training). At inference the heads'
+outputs may be averaged over mirror images of the input
+(``grasp_test_flips``, ``box_test_flips``: :mod:`roigd.model.test_flips`).
 
 Shape shorthand: B images, N objects of an image, G grasps, R ROIs,
 S = ``roi_size``, k angles, A = S * S * k grasp anchors per ROI,
