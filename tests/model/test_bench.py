@@ -66,6 +66,8 @@ def test_cli_times_the_detector_on_a_real_image(shared_data, tiny_checkpoint, tm
                  "--detector", "--checkpoint", str(checkpoint), "--test-flips", "h", "--box-test-flips", "all"]) == 0
     out = capsys.readouterr().out
     assert "Detector (real weights)" in out and "flips of the grasps h, of the objects h,v,hv" in out
+    assert main(["bench", "--size", "64x64", "--runs", "1", "--test-flips", "all"]) == 2
+    assert "add --detector" in capsys.readouterr().err
 
 
 def test_fcgn_grasp_head_width_of_its_own() -> None:

@@ -76,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
     from roigd.model.bench import BenchSettings, run_benchmark
 
     width, height = parse_size(args.size)
+    if not args.detector and (args.test_flips is not None or args.box_test_flips is not None):
+        raise UsageError("--test-flips and --box-test-flips time the real detector: add --detector")
     for name in ("proposals", "objects", "runs", "threads", "min_size", "max_size", "grasp_channels",
                  "fcgn_grasp_channels"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
