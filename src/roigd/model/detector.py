@@ -129,12 +129,12 @@ def select_detections(roi_heads: RoIHeads, class_logits: Tensor, box_regression:
 
 
 def detect_objects(roi_heads: RoIHeads, features: dict[str, Tensor], proposals: list[Tensor],
-                   image_sizes: list[tuple[int, int]], views: MirrorViews | None = None,
+                   image_sizes: list[tuple[int, int]], views: MirrorViews,
                    flips: Sequence[str] = ()) -> tuple[Tensor, list[Detections]]:
     """The object head on the proposals, then :func:`select_detections` (eval).
 
     Returns the pooled proposal features (sum R, C4, S, S) and the kept
-    detections of each image. With ``flips`` (and the batch's ``views``) the
+    detections of each image. With ``flips`` (read from the batch's ``views``) the
     box head's class logits and box deltas are averaged over the input and
     those mirror images of it, the proposals mirrored with it
     (:mod:`roigd.model.test_flips`); without, this is torchvision's
@@ -149,8 +149,6 @@ def detect_objects(roi_heads: RoIHeads, features: dict[str, Tensor], proposals: 
                                           image_sizes)
         return roi_heads.box_predictor(roi_heads.box_head(mirrored))
 
-    if flips and views is None:
-        raise UsageError("box test-time flips need the batch's mirror views")
     class_logits, box_regression = flip_averaged(outputs, unflip_box_output, flips)
     return pooled, select_detections(roi_heads, class_logits, box_regression, proposals, image_sizes)
 

@@ -145,7 +145,8 @@ class ROIGD(GeneralizedRCNN):
         offsets = torch.tensor([0] + [p.shape[0] for p in proposals[:-1]], device=pooled.device).cumsum(0)
         index = torch.cat([d.roi_index + offset for d, offset in zip(detections, offsets)])
         rois = torch.cat(proposals)[index]
-        kept = [p[d.roi_index] for p, d in zip(proposals, detections)]
+        counts = [d.boxes.shape[0] for d in detections]
+        kept = list(rois.split(counts))
 
         def outputs(flip: str | None) -> tuple[Tensor, Tensor]:
             if flip is None:
@@ -158,7 +159,6 @@ class ROIGD(GeneralizedRCNN):
         top = decode_top_grasps(self.coder, class_logits, deltas, self.coder.anchors(rois, self.grid),
                                 candidates_per_object(self.config))
         scores = calibrate_scores(top.scores, self.config.grasp_score_calibration)
-        counts = [d.boxes.shape[0] for d in detections]
         return [{"boxes": d.boxes, "labels": d.labels, "scores": d.scores, "grasps": g, "grasp_scores": s}
                 for d, g, s in zip(detections, top.grasps.split(counts), scores.split(counts))]
 

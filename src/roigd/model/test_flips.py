@@ -1,11 +1,13 @@
-"""Test-time flips of the grasp head: its outputs averaged over the input and its mirror images.
+"""Test-time flips: a head's outputs averaged over the input and its mirror images.
 
-Beyond the paper; off by default (``ModelConfig.grasp_test_flips``). The
-network is trained with flips (:mod:`roigd.data.transforms`), so the mirror
-image of a scene is a scene it knows; averaging what the grasp head says of
-the same anchor in each view smooths its guesses. Only the grasps are
-averaged: the objects (boxes, labels, scores) come from the unflipped input,
-so ROI-GD's detections, and its speed without flips, are as before.
+Beyond the paper; off by default (``ModelConfig.grasp_test_flips`` for the
+grasp head, ``box_test_flips`` for the object head). The network is trained
+with flips (:mod:`roigd.data.transforms`), so the mirror image of a scene is a
+scene it knows; averaging what a head says of the same anchor (or proposal)
+in each view smooths its guesses. With grasp flips alone the objects (boxes,
+labels, scores) come from the unflipped input, so ROI-GD's detections are as
+without flips; the object head's outputs are brought back by
+:func:`unflip_box_output` (class logits as they are, box deltas mirrored).
 
 A flip is ``"h"`` (left-right), ``"v"`` (up-down) or ``"hv"`` (both, the
 180-degree turn). The grasp anchors of :mod:`roigd.model.grasp_coder` map
@@ -53,6 +55,16 @@ def flip_boxes(boxes: Tensor, flip: str, height: float, width: float) -> Tensor:
     return torch.stack([x1, y1, x2, y2], dim=-1)
 
 
+def _mirror_signs(like: Tensor, fields: int, flip: str) -> Tensor:
+    """(fields,) ones, -1 at field 0 (x offset) under a left-right and at field 1 (y offset) under an up-down mirror."""
+    sign = like.new_ones(fields)
+    if "h" in flip:
+        sign[0] = -1.0
+    if "v" in flip:
+        sign[1] = -1.0
+    return sign
+
+
 def unflip_head_output(class_logits: Tensor, deltas: Tensor, grid: tuple[int, int],
                        flip: str) -> tuple[Tensor, Tensor]:
     """Grasp-head outputs (R, A, 2), (R, A, 5) of mirrored ROIs, in the unflipped ROIs' anchor order.
@@ -66,11 +78,7 @@ def unflip_head_output(class_logits: Tensor, deltas: Tensor, grid: tuple[int, in
     gh, gw = grid
     k = anchors // (gh * gw)
     dims = {"h": [2, 3], "v": [1, 3], "hv": [1, 2]}[flip]
-    sign = deltas.new_ones(5)
-    if "h" in flip:
-        sign[0] = -1.0
-    if "v" in flip:
-        sign[1] = -1.0
+    sign = _mirror_signs(deltas, 5, flip)
     if flip != "hv":
         sign[4] = -1.0
 
@@ -87,13 +95,9 @@ def unflip_box_output(class_logits: Tensor, box_regression: Tensor, flip: str) -
     Class logits stay; torchvision's box deltas ``(dx, dy, dw, dh)`` per class
     change sign in x (left-right) and y (up-down).
     """
-    sign = box_regression.new_ones(4)
-    if "h" in flip:
-        sign[0] = -1.0
-    if "v" in flip:
-        sign[1] = -1.0
     rois = box_regression.shape[0]
-    return class_logits, (box_regression.reshape(rois, -1, 4) * sign).reshape(rois, -1)
+    per_class = box_regression.reshape(rois, -1, 4) * _mirror_signs(box_regression, 4, flip)
+    return class_logits, per_class.reshape(rois, -1)
 
 
 def flip_averaged(outputs: Callable[[str | None], tuple[Tensor, Tensor]],

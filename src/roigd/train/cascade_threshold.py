@@ -32,7 +32,14 @@ from roigd.evaluation.scoring import score
 from roigd.model.cascade import attach_closest_grasps
 from roigd.model.config import ModelConfig
 from roigd.model.reach import keep_reachable, reachable_mask
-from roigd.train.checkpoint import Checkpoint, LoadedModel, load_checkpoint, model_from_checkpoint, save_checkpoint
+from roigd.train.checkpoint import (
+    Checkpoint,
+    LoadedModel,
+    inference_changes,
+    load_checkpoint,
+    model_from_checkpoint,
+    save_checkpoint,
+)
 from roigd.train.evaluate import to_image_predictions
 
 DEFAULT_GRID = tuple(round(0.05 + 0.01 * i, 2) for i in range(46))
@@ -119,8 +126,7 @@ def choose_cascade_threshold(source: str | Path, dataset: GraspDataset, split_id
     grid = sorted({float(t) for t in grid})
     if not grid or grid[0] < 0.0 or grid[-1] >= 1.0:
         raise UsageError(f"thresholds must lie in [0, 1), got {grid}")
-    changes = None if min_grasp_height is None else {"grasp_min_height": min_grasp_height}
-    loaded = model_from_checkpoint(checkpoint, source=source, changes=changes)
+    loaded = model_from_checkpoint(checkpoint, source=source, changes=inference_changes(min_grasp_height))
     config = loaded.config if rule is None else loaded.config.replace(cascade_grasp_rule=rule)
     part = dataset if split_ids is None else dataset.subset(split_ids)
     torch_set = GraspTorchDataset(part, loaded.label_map, loaded.config.input_mode, with_targets=False,
