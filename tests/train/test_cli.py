@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import subprocess
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 
+from roigd.cli.args import parse_test_flips
 from roigd.cli.main import main
 from roigd.errors import UsageError
 from roigd.evaluation.predictions import read_predictions
@@ -84,15 +86,15 @@ def test_eval_prints_a_table(trained_run, tiny_vmrd, capsys):
 
 def test_eval_with_test_flips_changes_grasps_not_objects(trained_run, tiny_vmrd, tmp_path, capsys):
     runs = {}
-    for flips in ("none", "h,hv"):
+    for flips in ("none", "h,vt"):
         preds = tmp_path / f"{flips}.json"
         assert main(["eval", "--checkpoint", str(trained_run / "latest.pt"), "--data", str(tiny_vmrd),
                      "--format", "vmrd", "--split", "test", "--test-flips", flips, "--predictions", str(preds),
                      "--json"]) == 0
         runs[flips] = (_json_of(capsys), read_predictions(preds))
-    assert runs["h,hv"][0]["checks"]["test_flips"] == ["h", "hv"]
-    assert runs["none"][0]["map_object"] == runs["h,hv"][0]["map_object"]
-    plain, flipped = runs["none"][1], runs["h,hv"][1]
+    assert runs["h,vt"][0]["checks"]["test_flips"] == ["h", "vt"]
+    assert runs["none"][0]["map_object"] == runs["h,vt"][0]["map_object"]
+    plain, flipped = runs["none"][1], runs["h,vt"][1]
     assert [d.score for p in plain.values() for d in p.detections] == \
         [d.score for p in flipped.values() for d in p.detections]
     assert any(not np.array_equal(a.grasps, b.grasps) for image in plain
@@ -100,6 +102,16 @@ def test_eval_with_test_flips_changes_grasps_not_objects(trained_run, tiny_vmrd,
     with pytest.raises(SystemExit) as refused:
         main(["eval", "--data", str(tiny_vmrd), "--format", "vmrd", "--test-flips", "h,x"])
     assert refused.value.code == 2 and "--test-flips" in capsys.readouterr().err
+
+
+def test_test_flips_names() -> None:
+    assert parse_test_flips("none") == ()
+    assert parse_test_flips("mirrors") == ("h", "v", "hv")
+    assert parse_test_flips("all") == ("h", "v", "hv", "t", "ht", "vt", "hvt")
+    assert parse_test_flips("t, hv") == ("t", "hv")
+    for bad in ("h,h", "th", "mirror", ""):
+        with pytest.raises(argparse.ArgumentTypeError, match="expected none, mirrors, all"):
+            parse_test_flips(bad)
 
 
 def test_no_checkpoint_and_no_default_is_a_usage_error(tmp_path, monkeypatch, tiny_vmrd, capsys):

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from roigd.data.registry import FORMATS
 from roigd.evaluation.metrics import RANKINGS
-from roigd.model.config import TEST_FLIPS
+from roigd.model.config import TEST_FLIPS, TEST_MIRRORS
 from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_OPENING_MARGIN
 
 DEFAULT_CHECKPOINT_HELP = "checkpoint file (default: the shipped default model)"
@@ -41,15 +41,14 @@ def add_reach_arg(parser: argparse.ArgumentParser) -> None:
 
 
 def parse_test_flips(text: str) -> tuple[str, ...]:
-    """``--test-flips`` value: ``none``, ``all`` or a comma list of h, v, hv -> a tuple of flips."""
-    if text == "none":
-        return ()
-    if text == "all":
-        return TEST_FLIPS
+    """``--test-flips`` value: ``none``, ``mirrors``, ``all`` or a comma list of views -> a tuple of views."""
+    named = {"none": (), "mirrors": TEST_MIRRORS, "all": TEST_FLIPS}
+    if text in named:
+        return named[text]
     flips = tuple(part.strip() for part in text.split(","))
     if any(f not in TEST_FLIPS for f in flips) or len(set(flips)) != len(flips):
-        raise argparse.ArgumentTypeError(f"expected none, all or distinct values of h, v, hv "
-                                         f"separated by commas, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected none, mirrors, all or distinct values of "
+                                         f"{', '.join(TEST_FLIPS)} separated by commas, got {text!r}")
     return flips
 
 
@@ -58,9 +57,10 @@ def add_test_flips_arg(parser: argparse.ArgumentParser, note: str = "") -> None:
     (:mod:`roigd.model.test_flips`)."""
     parser.add_argument("--test-flips", type=parse_test_flips, metavar="F",
                         help=f"average the grasp head over the image and its mirror images{note} (beyond the paper): "
-                             "all, or a comma list of h (left-right), v (up-down), hv (both); one more backbone "
-                             "pass each; the objects stay those of the image itself; default: the "
-                             "checkpoint's setting (off)")
+                             "mirrors (h, v, hv), all (the seven), or a comma list of h (left-right), v (up-down), "
+                             "hv (both), t, ht, vt, hvt (the same, then x and y swapped: quarter turns and "
+                             "diagonal mirrors); one more backbone pass each; the objects stay those of the "
+                             "image itself; default: the checkpoint's setting (off)")
     parser.add_argument("--box-test-flips", type=parse_test_flips, metavar="F",
                         help="the same for the object head (class scores and boxes, the proposals mirrored "
                              "with the image); the backbone passes are shared with --test-flips; default: the "

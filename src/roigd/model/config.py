@@ -25,7 +25,8 @@ DEPTH_ENCODINGS = ("standardised", "height")
 OBJECT_HEADS = ("res5", "light")
 CASCADE_GRASP_RULES = ("closest", "best-of-closest")
 NORM_LAYERS = ("auto", "frozen_bn", "bn", "gn")
-TEST_FLIPS = ("h", "v", "hv")
+TEST_MIRRORS = ("h", "v", "hv")
+TEST_FLIPS = TEST_MIRRORS + ("t", "ht", "vt", "hvt")
 
 #: ImageNet statistics of the RGB channels (torchvision's).
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -133,13 +134,15 @@ class ModelConfig:
             any input mode) are passed over by ROI-GD, FCGN and the cascade
             (:mod:`roigd.model.reach`). Not used in training.
         grasp_test_flips: ``()`` (off, the paper) or some of ``"h"``, ``"v"``,
-            ``"hv"``: at inference the grasp head's outputs are averaged over
-            the input and these mirror images of it (one more backbone pass
-            each; ROI-GD's objects stay those of the input; FCGN and the
-            cascade's grasps likewise; :mod:`roigd.model.test_flips`). Not
-            used in training.
+            ``"hv"`` (mirrors) and ``"t"``, ``"ht"``, ``"vt"``, ``"hvt"``
+            (the same, then x and y swapped; need an even
+            ``grasp_angles``): at inference the grasp head's outputs are
+            averaged over the input and these views of it (one more
+            backbone pass each; ROI-GD's objects stay those of the input;
+            FCGN and the cascade's grasps likewise;
+            :mod:`roigd.model.test_flips`). Not used in training.
         box_test_flips: the same for the object head: its class logits and
-            box deltas averaged over the input and these mirror images, the
+            box deltas averaged over the input and these views of it, the
             proposals mirrored with it (ROI-GD, Faster R-CNN and the cascade's
             detector; the backbone passes are shared with
             ``grasp_test_flips``). Not used in training.
@@ -254,6 +257,9 @@ class ModelConfig:
                     or len(set(flips)) != len(flips)):
                 raise UsageError(f"model config: {name} must be a tuple of distinct values of "
                                  f"{', '.join(TEST_FLIPS)}, got {flips!r}")
+        if self.grasp_angles % 2 and any(f.endswith("t") for f in self.grasp_test_flips):
+            raise UsageError(f"model config: grasp_test_flips with a transpose (t) need an even grasp_angles, "
+                             f"got {self.grasp_angles}")
         if any(v is not None and len(v) != 3 for v in (self.image_mean, self.image_std)):
             raise UsageError("model config: image_mean and image_std need 3 values (R, G, B)")
 

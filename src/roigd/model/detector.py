@@ -136,7 +136,7 @@ def detect_objects(roi_heads: RoIHeads, features: dict[str, Tensor], proposals: 
     Returns the pooled proposal features (sum R, C4, S, S) and the kept
     detections of each image. With ``flips`` (read from the batch's ``views``) the
     box head's class logits and box deltas are averaged over the input and
-    those mirror images of it, the proposals mirrored with it
+    those views of it (mirror images), the proposals mirrored with it
     (:mod:`roigd.model.test_flips`); without, this is torchvision's
     ``RoIHeads`` forward in eval.
     """
@@ -145,8 +145,7 @@ def detect_objects(roi_heads: RoIHeads, features: dict[str, Tensor], proposals: 
     def outputs(flip: str | None) -> tuple[Tensor, Tensor]:
         if flip is None:
             return roi_heads.box_predictor(roi_heads.box_head(pooled))
-        mirrored = roi_heads.box_roi_pool({FEATURE_NAME: views.features(flip)}, views.mirrored(proposals, flip),
-                                          image_sizes)
+        mirrored = views.pooled(roi_heads.box_roi_pool, FEATURE_NAME, proposals, image_sizes, flip)
         return roi_heads.box_predictor(roi_heads.box_head(mirrored))
 
     class_logits, box_regression = flip_averaged(outputs, unflip_box_output, flips)

@@ -106,7 +106,7 @@ class FCGN(nn.Module):
         """Head outputs (B, A, 2), (B, A, 5), whole-input ROIs (B, 4) and the C4 grid.
 
         In eval with ``grasp_test_flips`` the outputs are averaged over the
-        batch and its mirror images (:mod:`roigd.model.test_flips`; the whole
+        batch and its views (mirror images, :mod:`roigd.model.test_flips`; the whole
         input is its own mirror ROI).
         """
         features = self.backbone(batch)

@@ -140,7 +140,7 @@ class ROIGD(GeneralizedRCNN):
         """Run the grasp head on the kept ROIs of all images at once and split per image.
 
         With ``grasp_test_flips`` its outputs are averaged over the batch and
-        its mirror images (``views``, :mod:`roigd.model.test_flips`).
+        its views (mirror images, ``views``, :mod:`roigd.model.test_flips`).
         """
         offsets = torch.tensor([0] + [p.shape[0] for p in proposals[:-1]], device=pooled.device).cumsum(0)
         index = torch.cat([d.roi_index + offset for d, offset in zip(detections, offsets)])
@@ -151,8 +151,7 @@ class ROIGD(GeneralizedRCNN):
         def outputs(flip: str | None) -> tuple[Tensor, Tensor]:
             if flip is None:
                 return self.grasp_head(pooled[index])
-            features = {FEATURE_NAME: views.features(flip)}
-            return self.grasp_head(self.roi_heads.box_roi_pool(features, views.mirrored(kept, flip), image_sizes))
+            return self.grasp_head(views.pooled(self.roi_heads.box_roi_pool, FEATURE_NAME, kept, image_sizes, flip))
 
         class_logits, deltas = flip_averaged(outputs, partial(unflip_head_output, grid=self.grid),
                                              self.config.grasp_test_flips)
