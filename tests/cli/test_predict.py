@@ -10,7 +10,7 @@ import torch
 from PIL import Image
 
 from roigd.cli.main import main
-from roigd.evaluation.predictions import parse_predictions, read_predictions
+from roigd.evaluation.predictions import parse_predictions, read_predictions_file
 
 H, W = 48, 64
 
@@ -35,10 +35,14 @@ def test_json_pictures_and_poses(files, tmp_path, capsys):
                  "--out", str(tmp_path / "out"), "--json"])
     assert code == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out) == {"images", "poses"}
+    assert set(out) == {"images", "poses", "made_by"}
+    assert out["made_by"]["command"] == "roigd predict" and out["made_by"]["checkpoint"] == str(ckpt)
+    assert out["made_by"]["checks"]["test_flips"] == [] and out["made_by"]["checks"]["max_blockage"] is None
     parsed = parse_predictions({"images": out["images"]}, "stdout")
     assert set(parsed) == {"a", "b"} and parsed["a"].detections
-    written = read_predictions(tmp_path / "out" / "predictions.json")
+    written_file = read_predictions_file(tmp_path / "out" / "predictions.json")
+    assert written_file.made_by == out["made_by"]
+    written = written_file.images
     np.testing.assert_allclose(written["a"].detections[0].grasps, parsed["a"].detections[0].grasps)
     for image_id in ("a", "b"):
         assert Image.open(tmp_path / "out" / f"{image_id}.png").size == (W, H)

@@ -34,8 +34,8 @@ def test_ground_truth_scores_one_on_real_samples(shared_data: Path, tmp_path: Pa
                                                  folder: str, fmt: str, n_images: int) -> None:
     preds = gt_predictions(shared_data / folder, fmt, tmp_path / "p.json")
     result = score_json(capsys, "--data", str(shared_data / folder), "--format", fmt, "--predictions", str(preds))
-    assert set(result) == {"grasp_accuracy", "per_image", "images"}
-    assert result["grasp_accuracy"] == 1.0 and result["images"] == n_images
+    assert set(result) == {"grasp_accuracy", "per_image", "images", "made_by"}
+    assert result["grasp_accuracy"] == 1.0 and result["images"] == n_images and result["made_by"] is None
     assert all(result["per_image"].values()) and len(result["per_image"]) == n_images
 
 
@@ -81,7 +81,7 @@ def test_vmrd_ground_truth_scores_one(tmp_path: Path, capsys: pytest.CaptureFixt
     preds = gt_predictions(data, "vmrd", tmp_path / "p.json", with_objects=True)
     result = score_json(capsys, "--data", str(data), "--format", "vmrd", "--predictions", str(preds))
     assert list(result) == ["grasp_accuracy", "map_grasp", "map_object", "map_grasp_rank", "found_grasp_accuracy",
-                            "per_class", "per_image", "images"]
+                            "per_class", "per_image", "images", "made_by"]
     assert result["map_grasp_rank"] == "object"
     paired = score_json(capsys, "--data", str(data), "--format", "vmrd", "--predictions", str(preds), "--rank", "pair")
     assert paired["map_grasp_rank"] == "pair" and paired["map_grasp"] == 1.0
@@ -168,3 +168,23 @@ def test_rank_choices_are_the_metrics_rankings() -> None:
     parser = argparse.ArgumentParser()
     add_rank_arg(parser)
     assert tuple(parser._option_string_actions["--rank"].choices) == RANKINGS
+
+
+def test_made_by_line_says_what_wrote_the_file() -> None:
+    from roigd.cli.score import made_by_line
+
+    checks = {"min_grasp_height": 0.006, "max_blockage": None, "opening_margin": None, "test_flips": ["h", "t"],
+              "box_test_flips": []}
+    record = {"command": "roigd eval", "model": "roigd", "step": 30, "checkpoint": "run/best.pt", "checks": checks}
+    assert made_by_line(record) == ("made by: roigd eval, roigd model at step 30 from run/best.pt; grasp checks: "
+                                    "reach check 0.006 m, finger-room check off, test-time flips h,t, object flips off")
+    assert made_by_line(None) == "made by: not recorded in the file"
+    assert made_by_line({"tool": "theirs"}) == 'made by: {"tool": "theirs"}'
+    assert made_by_line({**record, "checks": {"x": 1}}).endswith('grasp checks: {"x": 1}')
+
+
+def test_score_prints_who_made_the_file(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    data = vmrd_folder(tmp_path / "vmrd")
+    preds = gt_predictions(data, "vmrd", tmp_path / "p.json", with_objects=True)
+    assert main(["score", "--data", str(data), "--format", "vmrd", "--predictions", str(preds)]) == 0
+    assert capsys.readouterr().out.startswith("made by: not recorded in the file\n")

@@ -14,6 +14,7 @@ from roigd.evaluation.predictions import (
     ImagePredictions,
     joint_pick,
     read_predictions,
+    read_predictions_file,
     to_json_dict,
     write_predictions,
 )
@@ -41,6 +42,20 @@ def test_round_trip(tmp_path: Path) -> None:
     assert json.loads(path.read_text()) == to_json_dict(back)
     write_predictions(path, back)  # a dict works too
     assert list(read_predictions(path)) == ["a", "b"]
+    assert read_predictions_file(path).made_by is None
+
+
+def test_made_by_goes_first_and_comes_back(tmp_path: Path) -> None:
+    path = tmp_path / "preds.json"
+    made_by = {"command": "roigd eval", "model": "roigd", "step": 3, "checkpoint": None,
+               "checks": {"test_flips": ["h", "t"], "max_blockage": 0.005}}
+    write_predictions(path, example(), made_by)
+    assert path.read_text().startswith('{"made_by": {"command": "roigd eval"')
+    back = read_predictions_file(path)
+    assert back.made_by == made_by and list(back.images) == ["a", "b"]
+    assert json.loads(path.read_text()) == to_json_dict(back.images, made_by)
+    write_predictions(path, [], made_by)
+    assert read_predictions_file(path) == type(back)(images={}, made_by=made_by)
 
 
 def test_best_detection_is_highest_score_first_of_equals() -> None:
@@ -98,6 +113,7 @@ BAD_FILES = {
     "top not object": ("[]", r"expected an object, got an array"),
     "no images key": ('{"imgs": []}', r"missing key 'images'"),
     "extra top key": ('{"images": [], "x": 1}', r"unknown key 'x'"),
+    "made_by not object": ('{"made_by": "me", "images": []}', r"made_by: expected an object, got a string"),
     "images not list": ('{"images": {}}', r"images: expected an array, got an object"),
     "missing detections": (images({"image": "a"}), r"images\[0\]: missing key 'detections'"),
     "id not string": (images({"image": 7, "detections": []}), r"images\[0\]\.image: expected a non-empty string"),

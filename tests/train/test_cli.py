@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 
+import roigd
 from roigd.cli.args import parse_test_flips
 from roigd.cli.main import main
 from roigd.errors import UsageError
@@ -62,13 +63,19 @@ def test_eval_predictions_score_the_same_with_roigd_score(trained_run, tiny_vmrd
     assert main(["eval", "--checkpoint", str(trained_run / "latest.pt"), "--data", str(tiny_vmrd),
                  "--format", "vmrd", "--split", "test", "--predictions", str(preds), "--json"]) == 0
     from_eval = _json_of(capsys)
-    assert from_eval.pop("checks") == {"min_grasp_height": None, "max_blockage": None, "opening_margin": None,
-                                       "test_flips": [], "box_test_flips": []}
+    checks = from_eval.pop("checks")
+    assert checks == {"min_grasp_height": None, "max_blockage": None, "opening_margin": None,
+                      "test_flips": [], "box_test_flips": []}
     written = json.loads(preds.read_text())
     assert sorted(i["image"] for i in written["images"]) == ["0006", "0007", "0008"]
     assert main(["score", "--data", str(tiny_vmrd), "--format", "vmrd", "--split", "test",
                  "--predictions", str(preds), "--json"]) == 0
-    assert _json_of(capsys) == from_eval
+    scored = _json_of(capsys)
+    checkpoint = trained_run / "latest.pt"
+    step = load_checkpoint(checkpoint).step
+    assert scored.pop("made_by") == {"command": "roigd eval", "model": "roigd", "step": step,
+                                     "checkpoint": str(checkpoint), "checks": checks, "roigd": roigd.__version__}
+    assert scored == from_eval
     assert {"grasp_accuracy", "map_grasp", "map_object", "per_image", "images"} <= set(from_eval)
     for image in written["images"]:
         scores = [d["score"] for d in image["detections"]]
@@ -161,13 +168,16 @@ def test_single_object_eval_scores_like_roigd_score(tmp_path, capsys):
     assert main(["eval", "--checkpoint", str(out / "latest.pt"), "--data", str(data), "--format", "vmrd",
                  "--predictions", str(preds), "--json"]) == 0
     from_eval = _json_of(capsys)
-    assert from_eval.pop("checks")["max_blockage"] is None
+    checks = from_eval.pop("checks")
+    assert checks["max_blockage"] is None
     assert set(from_eval) == {"grasp_accuracy", "per_image", "images"}
     assert all("label" not in d and "box" not in d
                for image in json.loads(preds.read_text())["images"] for d in image["detections"])
     assert main(["score", "--data", str(data), "--format", "vmrd", "--split", "test",
                  "--predictions", str(preds), "--json"]) == 0
-    assert _json_of(capsys) == from_eval
+    scored = _json_of(capsys)
+    assert scored.pop("made_by")["checks"] == checks
+    assert scored == from_eval
 
 
 def test_eval_of_a_multi_class_model_on_jacquard_scores_grasps_only(shared_data, tiny_checkpoint, tmp_path,
@@ -179,11 +189,14 @@ def test_eval_of_a_multi_class_model_on_jacquard_scores_grasps_only(shared_data,
     assert main(["eval", "--checkpoint", str(checkpoint), "--data", str(shared_data / "jacquard-samples"),
                  "--format", "jacquard", "--split", "all", "--predictions", str(preds), "--json"]) == 0
     result = _json_of(capsys)
-    assert result.pop("checks")["min_grasp_height"] is None
+    checks = result.pop("checks")
+    assert checks["min_grasp_height"] is None
     assert set(result) == {"grasp_accuracy", "per_image", "images"} and result["images"] == 48
     written = json.loads(preds.read_text())
     detections = [d for image in written["images"] for d in image["detections"]]
     assert detections and all("label" not in d and "box" not in d for d in detections)
     assert main(["score", "--data", str(shared_data / "jacquard-samples"), "--format", "jacquard",
                  "--split", "all", "--predictions", str(preds), "--json"]) == 0
-    assert _json_of(capsys) == result
+    scored = _json_of(capsys)
+    assert scored.pop("made_by")["checks"] == checks
+    assert scored == result

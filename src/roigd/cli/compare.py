@@ -65,9 +65,10 @@ def other_labelling(first: GraspDataset, first_annotations: Sequence[Annotation]
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from roigd.cli.score import made_by_line
     from roigd.data.registry import open_dataset
     from roigd.evaluation.bootstrap import paired_bootstrap
-    from roigd.evaluation.predictions import read_predictions
+    from roigd.evaluation.predictions import read_predictions_file
     from roigd.evaluation.scoring import judge, read_annotations
 
     if args.resamples < 1:
@@ -78,7 +79,8 @@ def run(args: argparse.Namespace) -> int:
     annotations = [read_annotations(datasets[0], ids)]  # each labelling read once, for both files
     annotations += [other_labelling(datasets[0], annotations[0], other, ids, root)
                     for root, other in zip(args.labels, datasets[1:])]
-    predictions = {path: read_predictions(path) for path in (args.a, args.b)}
+    files = {path: read_predictions_file(path) for path in (args.a, args.b)}
+    predictions = {path: read.images for path, read in files.items()}
     judged = [[judge(dataset, predictions[path], split_ids, source=path, annotations=notes, rank=args.rank)
                for dataset, notes in zip(datasets, annotations)] for path in (args.a, args.b)]
     bar = tqdm(total=args.resamples, desc="bootstrap", unit="draw", file=sys.stderr, disable=None)
@@ -87,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     images = judged[0][0].images
     if args.json:
         emit_json({"a": str(args.a), "b": str(args.b), "images": images, "labellings": len(datasets),
-                   "map_grasp_rank": args.rank,
+                   "map_grasp_rank": args.rank, "made_by": {"a": files[args.a].made_by, "b": files[args.b].made_by},
                    "resamples": args.resamples, "metrics": {name: d.to_dict() for name, d in result.items()}})
         return 0
     rows = [[name, d.a, d.b, d.difference, f"{d.low:+.4f} .. {d.high:+.4f}", percent(d.b_better)]
@@ -95,5 +97,7 @@ def run(args: argparse.Namespace) -> int:
     labellings = f", the mean over {len(datasets)} labellings" if args.labels else ""
     ranked = "" if args.rank == "object" else ", mAP with grasp ranking pairs by object x grasp score"
     print(f"A = {args.a}, B = {args.b}, {images} images{labellings}, {args.resamples} draws{ranked}")
+    for name, path in (("A", args.a), ("B", args.b)):
+        print(f"{name} {made_by_line(files[path].made_by)}")
     print(format_table(["metric", "A", "B", "B - A", "95% of draws", "draws with B ahead"], rows))
     return 0

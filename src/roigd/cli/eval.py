@@ -14,7 +14,7 @@ from roigd.cli.args import (
     add_test_flips_arg,
 )
 from roigd.cli.output import emit_json
-from roigd.cli.score import format_result
+from roigd.cli.score import checks_line, format_result
 from roigd.data.registry import open_dataset
 
 DEFAULT_EVAL_SPLIT = {"vmrd": "test", "cornell": "iw-0-test", "jacquard": "iw-0-test"}
@@ -58,14 +58,3 @@ def run(args: argparse.Namespace) -> int:
         print(format_result(result.score))
         print(checks_line(result.checks))
     return 0
-
-
-def checks_line(checks: dict) -> str:
-    """One line for people: which grasp checks were on (:attr:`roigd.train.evaluate.EvalResult.checks`)."""
-    reach = checks["min_grasp_height"]
-    parts = ["reach check " + ("off" if reach is None else f"{reach:g} m"),
-             "finger-room check " + ("off" if checks["max_blockage"] is None else
-                                     f"{checks['max_blockage']:g} m (opening margin {checks['opening_margin']:g} m)"),
-             "test-time flips " + (",".join(checks["test_flips"]) or "off"),
-             "object flips " + (",".join(checks["box_test_flips"]) or "off")]
-    return "grasp checks: " + ", ".join(parts)

@@ -37,7 +37,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from roigd.cli.args import add_checkpoint_arg, add_finger_room_args, add_reach_arg, add_test_flips_arg
+from roigd.cli.args import (
+    add_checkpoint_arg,
+    add_finger_room_args,
+    add_reach_arg,
+    add_test_flips_arg,
+)
 from roigd.cli.output import emit_json, format_table
 from roigd.errors import UsageError
 
@@ -100,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
     from roigd.evaluation.predictions import to_json_dict, write_predictions
     from roigd.robot.finger_room import SceneView, asked_finger_room
     from roigd.robot.pose import load_extrinsics, load_intrinsics, result_poses
+    from roigd.train.evaluate import grasp_checks, made_by
     from roigd.viz import save_png
 
     _check_args(args)
@@ -135,10 +141,11 @@ def run(args: argparse.Namespace) -> int:
         if args.out is not None:
             save_png(args.out / f"{path.stem}.png", result.draw(min_score=args.min_score))
         tables.append((path, object_rows(result, poses.get(path.stem), args.min_score, room is not None)))
+    record = made_by("roigd predict", detector.loaded, grasp_checks(detector.loaded.config, room))
     if args.out is not None:
-        write_predictions(args.out / "predictions.json", predictions)
+        write_predictions(args.out / "predictions.json", predictions, record)
     if args.json:
-        out = to_json_dict(predictions)
+        out = to_json_dict(predictions, record)
         if intrinsics is not None:
             out["poses"] = poses
         if args.target is not None:

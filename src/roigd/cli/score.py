@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 from roigd.cli.args import add_data_args, add_rank_arg
 from roigd.cli.output import emit_json, format_table, percent
 from roigd.data.registry import open_dataset
 from roigd.evaluation.affiliation import Affiliation
-from roigd.evaluation.predictions import read_predictions
+from roigd.evaluation.predictions import read_predictions_file
 from roigd.evaluation.scoring import ScoreResult, score
 
 
@@ -63,13 +64,42 @@ def format_result(result: ScoreResult) -> str:
     return text
 
 
+def checks_line(checks: dict) -> str:
+    """One line for people: which grasp checks were on (:attr:`roigd.train.evaluate.EvalResult.checks`)."""
+    reach = checks["min_grasp_height"]
+    parts = ["reach check " + ("off" if reach is None else f"{reach:g} m"),
+             "finger-room check " + ("off" if checks["max_blockage"] is None else
+                                     f"{checks['max_blockage']:g} m (opening margin {checks['opening_margin']:g} m)"),
+             "test-time flips " + (",".join(checks["test_flips"]) or "off"),
+             "object flips " + (",".join(checks["box_test_flips"]) or "off")]
+    return "grasp checks: " + ", ".join(parts)
+
+
+def made_by_line(made_by: dict | None) -> str:
+    """One line for people: what wrote a predictions file (its ``made_by``, :mod:`roigd.evaluation.predictions`)."""
+    if made_by is None:
+        return "made by: not recorded in the file"
+    known = ("command", "model", "step", "checkpoint", "checks")
+    checks = made_by.get("checks")
+    if any(key not in made_by for key in known) or not isinstance(checks, dict):
+        return "made by: " + json.dumps(made_by, sort_keys=True)
+    try:
+        checked = checks_line(checks)
+    except (KeyError, TypeError, ValueError):
+        checked = "grasp checks: " + json.dumps(checks, sort_keys=True)
+    source = made_by["checkpoint"] or "a model not read from a file"
+    return (f"made by: {made_by['command']}, {made_by['model']} model at step {made_by['step']} from {source}; "
+            f"{checked}")
+
+
 def run(args: argparse.Namespace) -> int:
-    predictions = read_predictions(args.predictions)
+    read = read_predictions_file(args.predictions)
     dataset = open_dataset(args.data, args.format, split=None)
     split_ids = dataset.split_ids(args.split) if args.split else None
-    result = score(dataset, predictions, split_ids, source=args.predictions, progress=True, rank=args.rank)
+    result = score(dataset, read.images, split_ids, source=args.predictions, progress=True, rank=args.rank)
     if args.json:
-        emit_json(result.to_dict())
+        emit_json({**result.to_dict(), "made_by": read.made_by})
     else:
+        print(made_by_line(read.made_by))
         print(format_result(result))
     return 0

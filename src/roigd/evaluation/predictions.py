@@ -8,6 +8,12 @@ Format (see ``docs/formats.md``)::
          {"label": "mug", "score": 0.93, "box": [x1, y1, x2, y2],
           "grasps": [{"x": 0, "y": 0, "w": 0, "h": 0, "theta": 0, "score": 0.9}]}]}]}
 
+A file may also carry ``"made_by"``, an object saying what wrote it (roigd's
+own files: the command, the model kind, its step and checkpoint, and the
+inference settings, e.g. ``{"command": "roigd eval", "model": "roigd", "step":
+3000, "checkpoint": "...", "checks": {...}, "roigd": "0.1.0"}``); readers
+that only score ignore it (:func:`read_predictions_file` returns it).
+
 Grasps are in roigd's convention (:mod:`roigd.geometry`: pixels of the
 original image, theta in degrees) and listed best first, so their scores never
 increase. ``label`` and ``box`` may be left out (or null) for single-object
@@ -223,17 +229,29 @@ def _as_list(preds: Mapping[str, ImagePredictions] | Iterable[ImagePredictions])
     return items
 
 
-def to_json_dict(preds: Mapping[str, ImagePredictions] | Iterable[ImagePredictions]) -> dict[str, Any]:
+def to_json_dict(preds: Mapping[str, ImagePredictions] | Iterable[ImagePredictions],
+                 made_by: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The whole predictions file as a JSON-ready dict (ValueError on a repeated image)."""
-    return {"images": [p.to_json_dict() for p in _as_list(preds)]}
+    head = {} if made_by is None else {"made_by": dict(made_by)}
+    return {**head, "images": [p.to_json_dict() for p in _as_list(preds)]}
 
 
 def write_predictions(path: str | Path,
-                      preds: Mapping[str, ImagePredictions] | Iterable[ImagePredictions]) -> None:
-    """Write a predictions file atomically (one image per line, in the given order)."""
+                      preds: Mapping[str, ImagePredictions] | Iterable[ImagePredictions],
+                      made_by: Mapping[str, Any] | None = None) -> None:
+    """Write a predictions file atomically (one image per line, in the given order), ``made_by`` first."""
     images = [json.dumps(p.to_json_dict(), allow_nan=False) for p in _as_list(preds)]
-    body = ",\n".join(images)
-    atomic_write_text(path, '{"images": [\n' + body + "\n]}\n" if images else '{"images": []}\n')
+    head = "" if made_by is None else '"made_by": ' + json.dumps(dict(made_by), allow_nan=False) + ",\n"
+    body = "[\n" + ",\n".join(images) + "\n]" if images else "[]"
+    atomic_write_text(path, "{" + head + '"images": ' + body + "}\n")
+
+
+@dataclass(frozen=True)
+class PredictionsFile:
+    """A predictions file read and checked: its images (by id, in file order) and its ``made_by`` (None: absent)."""
+
+    images: dict[str, ImagePredictions]
+    made_by: dict[str, Any] | None
 
 
 # ----------------------------------------------------------------------------
@@ -388,8 +406,16 @@ class _Collector:
 
 def parse_predictions(data: Any, path: str | Path) -> dict[str, ImagePredictions]:
     """Validate decoded JSON ``data`` of the file ``path`` (used in messages)."""
+    return parse_predictions_file(data, path).images
+
+
+def parse_predictions_file(data: Any, path: str | Path) -> PredictionsFile:
+    """:func:`parse_predictions` with the file's ``made_by`` (which must be an object if present)."""
     check = _Checker(Path(path))
-    top = check.keys(data, "", ("images",))
+    top = check.keys(data, "", ("images",), ("made_by",))
+    made_by = top.get("made_by")
+    if made_by is not None and not isinstance(made_by, dict):
+        raise check.fail("made_by", f"expected an object, got {_type_name(made_by)}")
     collector = _Collector(check)
     first_at: dict[str, int] = {}
     n_detections: list[int] = []
@@ -407,8 +433,9 @@ def parse_predictions(data: Any, path: str | Path) -> dict[str, ImagePredictions
             collector.add(det, f"{where}.detections[{k}]")
         n_detections.append(len(detections))
     found = iter(collector.detections())
-    return {image_id: ImagePredictions(image_id, [next(found) for _ in range(n)])
-            for image_id, n in zip(first_at, n_detections)}
+    images = {image_id: ImagePredictions(image_id, [next(found) for _ in range(n)])
+              for image_id, n in zip(first_at, n_detections)}
+    return PredictionsFile(images=images, made_by=made_by)
 
 
 def read_predictions(path: str | Path) -> dict[str, ImagePredictions]:
@@ -417,6 +444,11 @@ def read_predictions(path: str | Path) -> dict[str, ImagePredictions]:
     Raises DataError (one line: file, place, problem) on anything that does
     not follow the format, including JSON that does not parse (with its line).
     """
+    return read_predictions_file(path).images
+
+
+def read_predictions_file(path: str | Path) -> PredictionsFile:
+    """:func:`read_predictions` with the file's ``made_by``."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -428,4 +460,4 @@ def read_predictions(path: str | Path) -> dict[str, ImagePredictions]:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise DataError(path, f"not valid JSON: {exc.msg} (column {exc.colno})", line=exc.lineno) from None
-    return parse_predictions(data, path)
+    return parse_predictions_file(data, path)

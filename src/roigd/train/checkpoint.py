@@ -119,6 +119,7 @@ class LoadedModel:
     model: the network (eval mode, on the requested device).
     kind, config, label_map: how it was built and what its labels mean.
     step: training steps behind it.
+    source: the checkpoint file it was loaded from (None: not from a file).
     """
 
     model: nn.Module
@@ -126,6 +127,7 @@ class LoadedModel:
     config: ModelConfig
     label_map: LabelMap
     step: int
+    source: str | None = None
 
 
 def model_from_checkpoint(checkpoint: Checkpoint, source: str | Path | None = None,
@@ -154,7 +156,7 @@ def model_from_checkpoint(checkpoint: Checkpoint, source: str | Path | None = No
         raise DataError(source, f"weights do not fit a {checkpoint.model_kind} network: {first}") from None
     model.to(device).eval()
     return LoadedModel(model=model, kind=checkpoint.model_kind, config=config, label_map=label_map,
-                       step=checkpoint.step)
+                       step=checkpoint.step, source=None if source is None else str(source))
 
 
 def inference_changes(min_grasp_height: float | None = None, test_flips: tuple[str, ...] | None = None,

@@ -11,6 +11,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -24,6 +25,7 @@ from roigd.data.torch_dataset import GraspTorchDataset, LabelMap, collate
 from roigd.errors import UsageError
 from roigd.evaluation.predictions import Detection, ImagePredictions, write_predictions
 from roigd.evaluation.scoring import ScoreResult, score
+from roigd.model.config import ModelConfig
 from roigd.robot.finger_room import FingerRoom, RoomCheck, asked_finger_room
 from roigd.train.checkpoint import LoadedModel, inference_changes, load_model
 
@@ -179,16 +181,27 @@ def evaluate_loaded(loaded: LoadedModel, dataset: GraspDataset, split_ids: Seque
                           progress=request.progress, room=check)
     if dataset.single_object:
         predictions = class_agnostic(predictions)
+    checks = grasp_checks(loaded.config, room)
     if request.predictions_path is not None:
-        write_predictions(request.predictions_path, predictions)
+        write_predictions(request.predictions_path, predictions, made_by("roigd eval", loaded, checks))
     by_id = {p.image_id: p for p in predictions}
     result = score(dataset, by_id, split_ids, source=request.predictions_path, rank=request.rank)
-    checks = {"min_grasp_height": loaded.config.grasp_min_height,
-              "max_blockage": None if room is None else room.max_blockage,
-              "opening_margin": None if room is None else room.opening_margin,
-              "test_flips": list(loaded.config.grasp_test_flips),
-              "box_test_flips": list(loaded.config.box_test_flips)}
     return EvalResult(predictions=predictions, score=result, model_kind=loaded.kind, step=loaded.step, checks=checks)
+
+
+def grasp_checks(config: ModelConfig, room: FingerRoom | None) -> dict[str, float | list[str] | None]:
+    """The inference settings a model's grasps went through (:attr:`EvalResult.checks`)."""
+    return {"min_grasp_height": config.grasp_min_height,
+            "max_blockage": None if room is None else room.max_blockage,
+            "opening_margin": None if room is None else room.opening_margin,
+            "test_flips": list(config.grasp_test_flips),
+            "box_test_flips": list(config.box_test_flips)}
+
+
+def made_by(command: str, loaded: LoadedModel, checks: dict[str, float | list[str] | None]) -> dict[str, Any]:
+    """The ``made_by`` record of a predictions file (:mod:`roigd.evaluation.predictions`)."""
+    return {"command": command, "model": loaded.kind, "step": loaded.step, "checkpoint": loaded.source,
+            "checks": checks, "roigd": roigd.__version__}
 
 
 def evaluate(dataset: GraspDataset, request: EvalRequest) -> EvalResult:
