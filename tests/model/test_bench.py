@@ -63,9 +63,10 @@ def test_cli_times_the_detector_on_a_real_image(shared_data, tiny_checkpoint, tm
     assert width > 64 and height > 64  # the real picture, not the random input
     assert detector["test_flips"] == detector["box_test_flips"] == []
     assert main(["bench", "--size", "64x64", "--runs", "1", "--proposals", "4", "--objects", "1", "--threads", "1",
-                 "--detector", "--checkpoint", str(checkpoint), "--test-flips", "h", "--box-test-flips", "mirrors"]) == 0
+                 "--detector", "--checkpoint", str(checkpoint), "--test-flips", "h",
+                 "--box-test-flips", "mirrors"]) == 0
     out = capsys.readouterr().out
-    assert "Detector (real weights)" in out and "flips of the grasps h, of the objects h,v,hv\n" in out + "\n"
+    assert "Detector (real weights)" in out and "flips of the grasps h, of the objects h,v,hv\n" in out
     assert main(["bench", "--size", "64x64", "--runs", "1", "--test-flips", "all"]) == 2
     assert "add --detector" in capsys.readouterr().err
 

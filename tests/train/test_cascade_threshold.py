@@ -140,3 +140,30 @@ def test_the_threshold_is_chosen_for_the_rule_asked_for(tmp_path, tiny_vmrd, cap
                  "--grasp-rule", "closest", str(tmp_path / "r.pt")]) == 2
     assert "--grasp-rule is for a cascade" in capsys.readouterr().err
     assert not (tmp_path / "r.pt").exists()
+
+
+def test_a_cascade_with_test_flips_is_calibrated_with_them(tmp_path, tiny_vmrd, capsys) -> None:
+    # FCGN's scores with flips are averages over the views: the replay sees those, exactly as the cascade does
+    source = _save(tmp_path / "cascade.pt", "cascade", 0, 3, box_score_thresh=0.0)
+    data = VMRDDataset(tiny_vmrd, split="test")
+    flipped = load_model(source, changes={"grasp_test_flips": ("h", "v")})
+    torch_set = GraspTorchDataset(data, flipped.label_map, flipped.config.input_mode, with_targets=False)
+    outputs = _run_once(flipped, torch_set, 0.0, progress=False)
+    plain = _run_once(load_model(source), torch_set, 0.0, progress=False)
+    assert any(not torch.equal(a.scores, b.scores) for a, b in zip(outputs, plain))
+    threshold = float(torch.cat([o.scores for o in outputs]).median())
+    model = load_model(source, changes={"grasp_test_flips": ("h", "v"), "cascade_grasp_thresh": threshold}).model
+    for i, out in enumerate(outputs):
+        with torch.no_grad():
+            direct = model([torch_set[i][0]])[0]
+        replayed = replay_cascade(out, threshold, model.config)
+        for key in direct:
+            torch.testing.assert_close(direct[key], replayed[key])
+    assert main(["calibrate", "--checkpoint", str(source), "--data", str(tiny_vmrd), "--format", "vmrd",
+                 "--test-flips", "h,v", str(tmp_path / "cli.pt"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["test_flips"] == ["h", "v"]
+    assert load_checkpoint(tmp_path / "cli.pt").model_config["grasp_test_flips"] == ["h", "v"]
+    roigd = _save(tmp_path / "roigd.pt", "roigd", 0, 3)
+    assert main(["calibrate", "--checkpoint", str(roigd), "--data", str(tiny_vmrd), "--format", "vmrd",
+                 "--test-flips", "h", str(tmp_path / "no.pt")]) == 2
+    assert "--test-flips is for a cascade" in capsys.readouterr().err

@@ -7,7 +7,7 @@ import argparse
 from dataclasses import asdict
 from pathlib import Path
 
-from roigd.cli.args import add_checkpoint_arg, add_data_args
+from roigd.cli.args import add_checkpoint_arg, add_data_args, parse_test_flips
 from roigd.cli.output import emit_json, format_table
 from roigd.data.registry import open_dataset
 from roigd.errors import UsageError
@@ -36,6 +36,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="cascade only: choose the threshold with the reach check on (grasps centred less "
                              "than M metres above the table passed over, read from the depth images; e.g. "
                              "0.006), and write the check into the checkpoint; default: the checkpoint's")
+    parser.add_argument("--test-flips", type=parse_test_flips, metavar="F",
+                        help="cascade only: choose the threshold with FCGN's test-time flips on (none, mirrors, "
+                             "all or a comma list, as in roigd eval), and write them into the checkpoint; default: "
+                             "the checkpoint's")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     parser.set_defaults(func=run)
 
@@ -53,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
     checkpoint = load_checkpoint(args.checkpoint)
     if checkpoint.model_kind == "cascade":
         return _run_cascade(args, dataset, split_ids, checkpoint)
-    for option, value in (("--grasp-rule", args.grasp_rule), ("--min-grasp-height", args.min_grasp_height)):
+    for option, value in (("--grasp-rule", args.grasp_rule), ("--min-grasp-height", args.min_grasp_height),
+                          ("--test-flips", args.test_flips)):
         if value is not None:
             raise UsageError(f"{option} is for a cascade; {args.checkpoint} is a {checkpoint.model_kind} model")
     result = calibrate_checkpoint(args.checkpoint, dataset, split_ids, args.out, progress=not args.json,
@@ -77,11 +82,12 @@ def _run_cascade(args: argparse.Namespace, dataset, split_ids, checkpoint) -> in
 
     choice = choose_cascade_threshold(args.checkpoint, dataset, split_ids, args.out, progress=not args.json,
                                       checkpoint=checkpoint, rule=args.grasp_rule,
-                                      min_grasp_height=args.min_grasp_height)
+                                      min_grasp_height=args.min_grasp_height, test_flips=args.test_flips)
     if args.json:
         emit_json({"kind": "cascade", **asdict(choice), "out": str(args.out)})
         return 0
     reach = "" if choice.min_grasp_height is None else f" with the reach check at {choice.min_grasp_height:g} m"
+    reach += f" with test-time flips {','.join(choice.test_flips)}" if choice.test_flips else ""
     print(f"{args.out}: cascade grasp threshold {choice.threshold:g} (was {choice.before:g}) for the "
           f"{choice.rule} rule{reach}, chosen on "
           f"{len(dataset.ids) if split_ids is None else len(split_ids)} images by mAP with grasp")

@@ -60,13 +60,15 @@ class ThresholdRow:
 class ThresholdChoice:
     """threshold: the chosen one; before: the checkpoint's own; rows: every threshold tried;
     rule: the grasp rule it was chosen for (``ModelConfig.cascade_grasp_rule``);
-    min_grasp_height: the reach check it was chosen with (metres; None: off)."""
+    min_grasp_height: the reach check it was chosen with (metres; None: off);
+    test_flips: FCGN's test-time flips it was chosen with (empty: off)."""
 
     threshold: float
     before: float
     rows: list[ThresholdRow]
     rule: str
     min_grasp_height: float | None = None
+    test_flips: tuple[str, ...] = ()
 
 
 @dataclass
@@ -104,15 +106,18 @@ def replay_cascade(outputs: _ImageOutputs, threshold: float, config: ModelConfig
 def choose_cascade_threshold(source: str | Path, dataset: GraspDataset, split_ids: Sequence[str] | None,
                              target: str | Path, grid: Sequence[float] = DEFAULT_GRID,
                              progress: bool = True, checkpoint: Checkpoint | None = None,
-                             rule: str | None = None, min_grasp_height: float | None = None) -> ThresholdChoice:
+                             rule: str | None = None, min_grasp_height: float | None = None,
+                             test_flips: tuple[str, ...] | None = None) -> ThresholdChoice:
     """Pick the cascade checkpoint ``source``'s grasp threshold on ``split_ids``, write ``target``.
 
     ``target`` is ``source`` with ``cascade_grasp_thresh`` set (and
     ``cascade_grasp_rule`` when ``rule`` is given: the threshold is chosen for
     that rule; None keeps the checkpoint's; likewise ``grasp_min_height`` when
     ``min_grasp_height`` is given: the threshold is chosen with that reach
-    check); weights and everything else unchanged. ``checkpoint``: ``source`` already loaded (read from ``source``
-    when None). UsageError for a model other than the cascade, a data set
+    check; and ``grasp_test_flips`` when ``test_flips`` is given: FCGN's
+    scores are then averages over those views, :mod:`roigd.model.test_flips`);
+    weights and everything else unchanged. ``checkpoint``: ``source`` already
+    loaded (read from ``source`` when None). UsageError for a model other than the cascade, a data set
     without objects, an unknown rule, or an empty or out-of-range grid. With
     the reach check set (``grasp_min_height``) the data set needs depth images.
     """
@@ -126,7 +131,8 @@ def choose_cascade_threshold(source: str | Path, dataset: GraspDataset, split_id
     grid = sorted({float(t) for t in grid})
     if not grid or grid[0] < 0.0 or grid[-1] >= 1.0:
         raise UsageError(f"thresholds must lie in [0, 1), got {grid}")
-    loaded = model_from_checkpoint(checkpoint, source=source, changes=inference_changes(min_grasp_height))
+    loaded = model_from_checkpoint(checkpoint, source=source,
+                                   changes=inference_changes(min_grasp_height, test_flips))
     config = loaded.config if rule is None else loaded.config.replace(cascade_grasp_rule=rule)
     part = dataset if split_ids is None else dataset.subset(split_ids)
     torch_set = GraspTorchDataset(part, loaded.label_map, loaded.config.input_mode, with_targets=False,
@@ -146,4 +152,5 @@ def choose_cascade_threshold(source: str | Path, dataset: GraspDataset, split_id
     save_checkpoint(target, replace(checkpoint,
                                     model_config=config.replace(cascade_grasp_thresh=best.threshold).to_dict()))
     return ThresholdChoice(threshold=best.threshold, before=config.cascade_grasp_thresh, rows=rows,
-                           rule=config.cascade_grasp_rule, min_grasp_height=config.grasp_min_height)
+                           rule=config.cascade_grasp_rule, min_grasp_height=config.grasp_min_height,
+                           test_flips=config.grasp_test_flips)
