@@ -31,7 +31,9 @@ def test_eval_with_the_reach_check_on_synthetic_scenes(small_set, tiny_checkpoin
         assert reach == (0.006 if extra else None)
         assert main(["score", "--data", str(small_set), "--format", "vmrd", "--split", "all",
                      "--predictions", str(preds), "--json"]) == 0
-        assert _json_of(capsys) == runs[name][0]
+        scored = _json_of(capsys)
+        assert scored.pop("made_by")["checks"]["min_grasp_height"] == reach
+        assert scored == runs[name][0]
     data = VMRDDataset(small_set)
     plain, checked = runs["plain"][1], runs["checked"][1]
     low_before = low_after = 0
