@@ -37,12 +37,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from roigd.cli.args import (
-    add_checkpoint_arg,
-    add_finger_room_args,
-    add_reach_arg,
-    add_test_flips_arg,
-)
+from roigd.cli.args import add_checkpoint_arg, add_finger_room_args, add_reach_arg, add_test_flips_arg
 from roigd.cli.output import emit_json, format_table
 from roigd.errors import UsageError
 

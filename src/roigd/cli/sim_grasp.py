@@ -7,11 +7,7 @@ from pathlib import Path
 
 from roigd.cli.args import add_checkpoint_arg
 from roigd.cli.output import emit_json, format_table, percent
-from roigd.robot.defaults import (
-    DEFAULT_MAX_BLOCKAGE,
-    DEFAULT_MIN_HEIGHT,
-    DEFAULT_OPENING_MARGIN,
-)
+from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_MIN_HEIGHT, DEFAULT_OPENING_MARGIN
 
 
 def register(subparsers) -> None:

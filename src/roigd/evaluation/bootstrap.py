@@ -21,12 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from roigd.evaluation.affiliation import summarize_tallies
-from roigd.evaluation.metrics import (
-    Detections,
-    GroundTruth,
-    Judgement,
-    summarize_judgement,
-)
+from roigd.evaluation.metrics import Detections, GroundTruth, Judgement, summarize_judgement
 
 METRICS = ("map_grasp", "map_object", "found_grasp_accuracy", "grasp_accuracy")
 """The numbers compared, named as in ``roigd score --json``."""

@@ -15,12 +15,7 @@ from torch import Tensor
 from torchvision.models.detection.generalized_rcnn import GeneralizedRCNN
 
 from roigd.model.config import ModelConfig
-from roigd.model.detector import (
-    FEATURE_NAME,
-    build_detector_parts,
-    check_targets,
-    detect_objects,
-)
+from roigd.model.detector import FEATURE_NAME, build_detector_parts, check_targets, detect_objects
 from roigd.model.test_flips import MirrorViews
 
 

@@ -48,27 +48,12 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from roigd.api import (
-    GRASP_RULES,
-    DetectedObject,
-    DetectionResult,
-    Detector,
-    GraspChoice,
-)
+from roigd.api import GRASP_RULES, DetectedObject, DetectionResult, Detector, GraspChoice
 from roigd.errors import DataError, UsageError
 from roigd.robot.clearance import drop_blocked_grasps, keep_grasps
-from roigd.robot.defaults import (
-    DEFAULT_MAX_BLOCKAGE,
-    DEFAULT_MIN_HEIGHT,
-    DEFAULT_OPENING_MARGIN,
-)
+from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_MIN_HEIGHT, DEFAULT_OPENING_MARGIN
 from roigd.robot.pose import Intrinsics, camera_grasp_pose
-from roigd.robot.sim_scene import (
-    SCENE_KINDS,
-    TrialScene,
-    build_trial_scene,
-    other_bodies,
-)
+from roigd.robot.sim_scene import SCENE_KINDS, TrialScene, build_trial_scene, other_bodies
 from roigd.synth.camera import pixels_to_world
 from roigd.synth.grasps import LabelConfig
 from roigd.synth.gripper import GraspOutcome, Gripper

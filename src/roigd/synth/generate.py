@@ -23,13 +23,7 @@ from roigd.synth.grasps import LabelConfig, label_grasps
 from roigd.synth.objects import CATEGORIES
 from roigd.synth.scene import OVERLAP_LEVELS, SceneConfig, build_scene, connect, render
 from roigd.synth.workers import run_tasks
-from roigd.synth.writer import (
-    GENERATOR_VERSION,
-    visible_objects,
-    write_meta,
-    write_scene,
-    write_splits,
-)
+from roigd.synth.writer import GENERATOR_VERSION, visible_objects, write_meta, write_scene, write_splits
 
 MAX_OBJECTS = 20
 MIN_SIZE = 32

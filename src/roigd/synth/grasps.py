@@ -36,11 +36,7 @@ from scipy.ndimage import distance_transform_edt
 
 from roigd.errors import DataError
 from roigd.geometry import angle_difference, grasp_pixels, points_in_grasps
-from roigd.synth.camera import (
-    intersect_horizontal_plane,
-    pixels_to_world,
-    world_to_pixels,
-)
+from roigd.synth.camera import intersect_horizontal_plane, pixels_to_world, world_to_pixels
 from roigd.synth.gripper import GripperConfig, matrix_to_quaternion, tip_target
 from roigd.synth.pose import GraspPose, grasp_to_pose
 from roigd.synth.scene import Rendering, Scene

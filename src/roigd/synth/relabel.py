@@ -51,14 +51,7 @@ from roigd.synth.grasps import LabelConfig, label_grasps
 from roigd.synth.gripper import GripperConfig
 from roigd.synth.scene import connect, rebuild_scene, render
 from roigd.synth.workers import run_tasks
-from roigd.synth.writer import (
-    META_FILE,
-    SCENES_DIR,
-    read_meta,
-    read_scene_record,
-    scene_sample,
-    write_meta,
-)
+from roigd.synth.writer import META_FILE, SCENES_DIR, read_meta, read_scene_record, scene_sample, write_meta
 
 RELABEL_STREAM = 0x2E1A
 MAX_MASK_PIXELS_CHANGED = 50

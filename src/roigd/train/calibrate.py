@@ -13,20 +13,9 @@ import numpy as np
 
 from roigd.data.base import GraspDataset
 from roigd.errors import UsageError
-from roigd.evaluation.calibration import (
-    ReliabilityRow,
-    apply_platt,
-    fit_platt,
-    grasp_outcomes,
-    reliability,
-)
+from roigd.evaluation.calibration import ReliabilityRow, apply_platt, fit_platt, grasp_outcomes, reliability
 from roigd.model.config import ModelConfig
-from roigd.train.checkpoint import (
-    Checkpoint,
-    load_checkpoint,
-    model_from_checkpoint,
-    save_checkpoint,
-)
+from roigd.train.checkpoint import Checkpoint, load_checkpoint, model_from_checkpoint, save_checkpoint
 from roigd.train.evaluate import EvalRequest, evaluate_loaded
 
 

@@ -20,12 +20,7 @@ from pathlib import Path
 
 from roigd.errors import DataError, UsageError
 from roigd.model.config import ModelConfig
-from roigd.train.checkpoint import (
-    Checkpoint,
-    load_checkpoint,
-    model_from_checkpoint,
-    save_checkpoint,
-)
+from roigd.train.checkpoint import Checkpoint, load_checkpoint, model_from_checkpoint, save_checkpoint
 
 #: Model-config fields that only change how the grasp head is trained.
 GRASP_TRAINING_FIELDS = ("grasp_positive_angle", "grasp_hard_negative_ratio", "grasp_ignore_near",

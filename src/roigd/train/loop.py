@@ -30,14 +30,7 @@ from roigd.data.torch_dataset import GraspTorchDataset, collate
 from roigd.errors import RoigdError
 from roigd.model.factory import build_model
 from roigd.train.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from roigd.train.distributed import (
-    DistContext,
-    StepBatchSampler,
-    barrier,
-    mean_over_processes,
-    step_seed,
-    step_slots,
-)
+from roigd.train.distributed import DistContext, StepBatchSampler, barrier, mean_over_processes, step_seed, step_slots
 from roigd.train.finetune import load_grasp_teacher, load_init
 from roigd.train.history import TrainingLog, loss_column
 from roigd.train.run_dir import RunPaths, RunSpec, prepare_run_dir
