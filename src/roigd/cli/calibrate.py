@@ -86,10 +86,10 @@ def _run_cascade(args: argparse.Namespace, dataset, split_ids, checkpoint) -> in
     if args.json:
         emit_json({"kind": "cascade", **asdict(choice), "out": str(args.out)})
         return 0
-    reach = "" if choice.min_grasp_height is None else f" with the reach check at {choice.min_grasp_height:g} m"
-    reach += f" with test-time flips {','.join(choice.test_flips)}" if choice.test_flips else ""
+    settings = "" if choice.min_grasp_height is None else f" with the reach check at {choice.min_grasp_height:g} m"
+    settings += f" with test-time flips {','.join(choice.test_flips)}" if choice.test_flips else ""
     print(f"{args.out}: cascade grasp threshold {choice.threshold:g} (was {choice.before:g}) for the "
-          f"{choice.rule} rule{reach}, chosen on "
+          f"{choice.rule} rule{settings}, chosen on "
           f"{len(dataset.ids) if split_ids is None else len(split_ids)} images by mAP with grasp")
     print(format_table(["threshold", "mAP with grasp", "found-object grasp accuracy"],
                        [[r.threshold, r.map_grasp, r.found_grasp_accuracy] for r in choice.rows]))
