@@ -227,3 +227,24 @@ def test_a_narrower_head_distils_the_checkpoint_head(source_run, tiny_vmrd, tmp_
     capsys.readouterr()
     assert main(_train_args(tiny_vmrd, tmp_path / "alone", 1, "--grasp-distill-weight", "1")) == 2
     assert "needs --init" in capsys.readouterr().err
+
+
+def test_the_teacher_averaged_over_mirrors_trains_the_one_pass_head(source_run, tiny_vmrd, tmp_path, capsys):
+    """--grasp-distill-flips: stored for the run, its loss logged, reset for the runs tuned from it, refused alone."""
+    out = tmp_path / "flip-distilled"
+    assert main(_finetune_args(tiny_vmrd, out, source_run / "latest.pt", 2, "--train-only", "grasp-head",
+                               "--grasp-distill-weight", "1", "--grasp-distill-flips", "mirrors")) == 0
+    header, *rows = (out / "log.csv").read_text().splitlines()
+    column = header.split(",").index("loss_grasp_distill")
+    assert any(row.split(",")[column] for row in rows)
+    before, after = load_checkpoint(source_run / "latest.pt"), load_checkpoint(out / "latest.pt")
+    assert after.model_config["grasp_distill_flips"] == ["h", "v", "hv"]
+    changed = [k for k in before.model if not torch.equal(before.model[k], after.model[k])]
+    assert changed and all(k.startswith("grasp_head.") for k in changed)
+    again = tmp_path / "again"
+    assert main(_finetune_args(tiny_vmrd, again, out / "latest.pt", 1)) == 0
+    assert load_checkpoint(again / "latest.pt").model_config["grasp_distill_flips"] == []
+    capsys.readouterr()
+    assert main(_finetune_args(tiny_vmrd, tmp_path / "alone", source_run / "latest.pt", 1,
+                               "--grasp-distill-flips", "h")) == 2
+    assert "needs --grasp-distill-weight" in capsys.readouterr().err

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from roigd.cli.args import add_data_args
+from roigd.cli.args import add_data_args, parse_test_flips
 from roigd.cli.output import emit_json, format_table
 from roigd.model.config import BACKBONES, DEPTH_ENCODINGS, INPUT_MODES, MODEL_KINDS
 from roigd.train.config import TRAIN_ONLY
@@ -18,7 +18,8 @@ _TRAIN_FIELDS = {"steps": "steps", "epochs": "epochs", "batch_size": "batch_size
 _MODEL_FIELDS = {"backbone": "backbone", "input_mode": "input_mode", "depth_encoding": "depth_encoding",
                  "min_size": "min_size", "max_size": "max_size", "grasp_rank_weight": "grasp_rank_weight",
                  "rpn_anchor_sizes": "rpn_anchor_sizes", "grasp_anchor_size": "grasp_anchor_size",
-                 "grasp_head_channels": "grasp_head_channels", "grasp_distill_weight": "grasp_distill_weight"}
+                 "grasp_head_channels": "grasp_head_channels", "grasp_distill_weight": "grasp_distill_weight",
+                 "grasp_distill_flips": "grasp_distill_flips"}
 
 
 def _anchor_sizes(text: str) -> tuple[int, ...]:
@@ -92,6 +93,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--grasp-distill-weight", type=float, metavar="W",
                         help="with --init: also learn the --init checkpoint's grasp head outputs, with this weight "
                              "(default 0: off; e.g. for a narrower head from --grasp-head-channels)")
+    parser.add_argument("--grasp-distill-flips", type=parse_test_flips, metavar="F",
+                        help="with --grasp-distill-weight: the teacher's outputs averaged over the image and these "
+                             "views of it, as --test-flips does at test time (none, mirrors, all or a comma list "
+                             "of h, v, hv, t, ht, vt, hvt; one more backbone pass each, without gradients), so the "
+                             "one-pass head learns the flip-averaged one (default: none)")
     parser.add_argument("--json", action="store_true", help="print one JSON object with the result")
     parser.set_defaults(func=run)
 

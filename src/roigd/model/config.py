@@ -116,6 +116,11 @@ class ModelConfig:
         grasp_distill_weight: weight of the distillation loss from a teacher
             grasp head (0: off; training only, see :mod:`roigd.model.distill`),
             inside the same grasp loss.
+        grasp_distill_flips: ``()`` or views as in ``grasp_test_flips``: the
+            teacher's outputs are averaged over the training image and these
+            views of it, as the flips do at test time (the views' features
+            from the network's own backbone, without gradients), so the
+            single-pass student learns the flip-averaged head. Training only.
         grasp_target_std: all five grasp targets are divided by this (0.4).
         grasp_top_k: grasps returned per object, best first.
         grasp_score_calibration: ``(a, b)`` with a > 0: ROI-GD reports the
@@ -205,6 +210,7 @@ class ModelConfig:
     grasp_reg_weight: float = 10.0
     grasp_rank_weight: float = 0.0
     grasp_distill_weight: float = 0.0
+    grasp_distill_flips: tuple[str, ...] = ()
     grasp_target_std: float = 0.4
     grasp_top_k: int = 5
     grasp_score_calibration: tuple[float, float] | None = None
@@ -251,15 +257,16 @@ class ModelConfig:
         if self.grasp_min_height is not None and not 0.0 < float(self.grasp_min_height) <= 0.1:
             raise UsageError(f"model config: grasp_min_height must be in (0, 0.1] metres or None, "
                              f"got {self.grasp_min_height}")
-        for name in ("grasp_test_flips", "box_test_flips"):
+        for name in ("grasp_test_flips", "box_test_flips", "grasp_distill_flips"):
             flips = getattr(self, name)
             if (not isinstance(flips, tuple) or any(f not in TEST_FLIPS for f in flips)
                     or len(set(flips)) != len(flips)):
                 raise UsageError(f"model config: {name} must be a tuple of distinct values of "
                                  f"{', '.join(TEST_FLIPS)}, got {flips!r}")
-        if self.grasp_angles % 2 and any(f.endswith("t") for f in self.grasp_test_flips):
-            raise UsageError(f"model config: grasp_test_flips with a transpose (t) need an even grasp_angles, "
-                             f"got {self.grasp_angles}")
+        for name in ("grasp_test_flips", "grasp_distill_flips"):
+            if self.grasp_angles % 2 and any(f.endswith("t") for f in getattr(self, name)):
+                raise UsageError(f"model config: {name} with a transpose (t) need an even grasp_angles, "
+                                 f"got {self.grasp_angles}")
         if any(v is not None and len(v) != 3 for v in (self.image_mean, self.image_std)):
             raise UsageError("model config: image_mean and image_std need 3 values (R, G, B)")
 

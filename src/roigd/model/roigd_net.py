@@ -86,13 +86,15 @@ class ROIGD(GeneralizedRCNN):
         features = {FEATURE_NAME: self.backbone(image_list.tensors)}
         proposals, rpn_losses = self.rpn(image_list, features, targets)
         if self.training:
-            return {**rpn_losses, **self._training_losses(features, proposals, image_list.image_sizes, targets)}
+            views = MirrorViews(self.backbone, image_list.tensors)  # for grasp_distill_flips only
+            return {**rpn_losses, **self._training_losses(features, proposals, image_list.image_sizes, targets, views)}
         results = self._detect(image_list.tensors, features, proposals, image_list.image_sizes)
         results = self.transform.postprocess(results, image_list.image_sizes, original_sizes)
         return [reach_checked(r, image, self.config, self.config.grasp_top_k) for r, image in zip(results, images)]
 
     def _training_losses(self, features: dict[str, Tensor], proposals: list[Tensor],
-                         image_sizes: list[tuple[int, int]], targets: list[dict[str, Tensor]]) -> dict[str, Tensor]:
+                         image_sizes: list[tuple[int, int]], targets: list[dict[str, Tensor]],
+                         views: MirrorViews) -> dict[str, Tensor]:
         heads = self.roi_heads
         proposals, matched, labels, box_targets = heads.select_training_samples(proposals, targets)
         pooled = heads.box_roi_pool(features, proposals, image_sizes)
@@ -100,11 +102,12 @@ class ROIGD(GeneralizedRCNN):
         loss_classifier, loss_box_reg = fastrcnn_loss(class_logits, box_regression, labels, box_targets)
         losses = {"loss_classifier": loss_classifier, "loss_box_reg": loss_box_reg}
         weight = self.config.grasp_loss_weight
-        grasp = self._grasp_training_losses(pooled, proposals, matched, labels, targets)
+        grasp = self._grasp_training_losses(pooled, proposals, matched, labels, targets, image_sizes, views)
         return {**losses, **{name: weight * value for name, value in grasp.items()}}
 
     def _grasp_training_losses(self, pooled: Tensor, proposals: list[Tensor], matched: list[Tensor],
-                               labels: list[Tensor], targets: list[dict[str, Tensor]]) -> dict[str, Tensor]:
+                               labels: list[Tensor], targets: list[dict[str, Tensor]],
+                               image_sizes: list[tuple[int, int]], views: MirrorViews) -> dict[str, Tensor]:
         """Grasp losses of the foreground ROIs (IoU >= roi_fg_iou_thresh with their object)."""
         rois, pos, pair_roi, grasps = foreground_grasp_pairs(proposals, matched, labels, targets)
         if pos.numel() == 0:
@@ -117,16 +120,32 @@ class ROIGD(GeneralizedRCNN):
         losses = grasp_losses(class_logits, deltas, grasp_targets, self.config.grasp_hard_negative_ratio,
                               self.config.grasp_reg_weight, self.config.grasp_rank_weight)
         if self.config.grasp_distill_weight > 0:
-            losses["loss_grasp_distill"] = self.config.grasp_distill_weight * self._distill(pooled[pos], class_logits,
-                                                                                           deltas)
+            teacher = self._teacher_outputs(pooled[pos], split_per_image(rois, pos, proposals), image_sizes, views)
+            losses["loss_grasp_distill"] = self.config.grasp_distill_weight * distillation_loss(
+                class_logits, deltas, *teacher, self.config.grasp_reg_weight)
         return losses
 
-    def _distill(self, pooled: Tensor, class_logits: Tensor, deltas: Tensor) -> Tensor:
+    def _teacher_outputs(self, pooled: Tensor, rois: list[Tensor], image_sizes: list[tuple[int, int]],
+                         views: MirrorViews) -> tuple[Tensor, Tensor]:
+        """The teacher's class logits (R, A, 2) and deltas (R, A, 5) on these ROIs, without gradients.
+
+        pooled (R, C4, S, S): the ROIs' features; rois: the same R ROIs per
+        image of the batch. Averaged over ``grasp_distill_flips`` views of the
+        batch (``views``: their features come from the network's own backbone)
+        as the test-time flips average them (:func:`flip_averaged`).
+        """
         if not self._teacher:
             raise RoigdError("grasp_distill_weight > 0 needs a teacher grasp head (set_grasp_teacher)")
+        teacher = self._teacher[0]
+
+        def outputs(flip: str | None) -> tuple[Tensor, Tensor]:
+            if flip is None:
+                return teacher(pooled)
+            return teacher(views.pooled(self.roi_heads.box_roi_pool, FEATURE_NAME, rois, image_sizes, flip))
+
         with torch.no_grad():
-            teacher_logits, teacher_deltas = self._teacher[0](pooled)
-        return distillation_loss(class_logits, deltas, teacher_logits, teacher_deltas, self.config.grasp_reg_weight)
+            return flip_averaged(outputs, partial(unflip_head_output, grid=self.grid),
+                                 self.config.grasp_distill_flips)
 
     def _detect(self, batch: Tensor, features: dict[str, Tensor], proposals: list[Tensor],
                 image_sizes: list[tuple[int, int]]) -> list[dict[str, Tensor]]:
@@ -160,6 +179,14 @@ class ROIGD(GeneralizedRCNN):
         scores = calibrate_scores(top.scores, self.config.grasp_score_calibration)
         return [{"boxes": d.boxes, "labels": d.labels, "scores": d.scores, "grasps": g, "grasp_scores": s}
                 for d, g, s in zip(detections, top.grasps.split(counts), scores.split(counts))]
+
+
+def split_per_image(rois: Tensor, pos: Tensor, proposals: list[Tensor]) -> list[Tensor]:
+    """``rois`` (R, 4) split per image: they are the ROIs at the sorted positions ``pos`` (R,) of the concatenated
+    ``proposals``."""
+    ends = torch.tensor([p.shape[0] for p in proposals], device=pos.device).cumsum(0)
+    image = torch.bucketize(pos, ends, right=True)
+    return list(rois.split(torch.bincount(image, minlength=len(proposals)).tolist()))
 
 
 def foreground_grasp_pairs(proposals: list[Tensor], matched: list[Tensor], labels: list[Tensor],

@@ -67,7 +67,8 @@ def init_spec_parts(path: Path, kind: str | None, model_changes: dict, train_dat
         raise UsageError(f"{path} has {len(stored.rpn_anchor_sizes)} RPN anchor sizes, not {len(sizes)}: "
                          "--rpn-anchor-sizes may change their values, not their number")
     # distillation belongs to the run that asked for it, not to the runs fine-tuned from its checkpoint
-    return kind, stored.replace(**{"grasp_distill_weight": 0.0, **model_changes}), label_map
+    reset = {"grasp_distill_weight": 0.0, "grasp_distill_flips": ()}
+    return kind, stored.replace(**{**reset, **model_changes}), label_map
 
 
 def with_depth_filters(state: dict[str, torch.Tensor], model: nn.Module) -> dict[str, torch.Tensor]:
