@@ -7,7 +7,11 @@ the student's softmax against p) and, weighted by p, the teacher's deltas
 (smooth-L1). The sparse labels name a few good grasps per object; the teacher,
 trained on many more scenes than a short fine-tune sees, says something
 about every anchor. ``roigd train --init C --grasp-head-channels N
---grasp-distill-weight W`` uses ``C``'s grasp head as the teacher.
+--grasp-distill-weight W`` uses ``C``'s grasp head as the teacher. With
+``--grasp-distill-flips F`` (``ModelConfig.grasp_distill_flips``) the
+teacher's outputs are averaged over the training image and its views ``F``
+as the test-time flips average them (:mod:`roigd.model.test_flips`), so the
+student, in one pass, learns what the teacher says with the flips on.
 """
 
 from __future__ import annotations
