@@ -11,7 +11,7 @@ from pathlib import Path
 
 from roigd.data.registry import FORMATS
 from roigd.evaluation.metrics import RANKINGS
-from roigd.model.config import TEST_FLIPS, TEST_MIRRORS
+from roigd.model.config import TEST_FLIPS, TEST_MIRRORS, valid_flips
 from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_OPENING_MARGIN
 
 DEFAULT_CHECKPOINT_HELP = "checkpoint file (default: the shipped default model)"
@@ -46,7 +46,7 @@ def parse_test_flips(text: str) -> tuple[str, ...]:
     if text in named:
         return named[text]
     flips = tuple(part.strip() for part in text.split(","))
-    if any(f not in TEST_FLIPS for f in flips) or len(set(flips)) != len(flips):
+    if not valid_flips(flips):
         raise argparse.ArgumentTypeError(f"expected none, mirrors, all or distinct values of "
                                          f"{', '.join(TEST_FLIPS)} separated by commas, got {text!r}")
     return flips

@@ -259,8 +259,7 @@ class ModelConfig:
                              f"got {self.grasp_min_height}")
         for name in ("grasp_test_flips", "box_test_flips", "grasp_distill_flips"):
             flips = getattr(self, name)
-            if (not isinstance(flips, tuple) or any(f not in TEST_FLIPS for f in flips)
-                    or len(set(flips)) != len(flips)):
+            if not isinstance(flips, tuple) or not valid_flips(flips):
                 raise UsageError(f"model config: {name} must be a tuple of distinct values of "
                                  f"{', '.join(TEST_FLIPS)}, got {flips!r}")
         for name in ("grasp_test_flips", "grasp_distill_flips"):
@@ -332,6 +331,11 @@ class ModelConfig:
             raise UsageError(f"model config: unknown field(s) {', '.join(unknown)}")
         values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
         return cls(**values)
+
+
+def valid_flips(flips: tuple[str, ...]) -> bool:
+    """Whether ``flips`` are distinct views of ``TEST_FLIPS`` (the test-time and distillation views)."""
+    return all(f in TEST_FLIPS for f in flips) and len(set(flips)) == len(flips)
 
 
 def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
