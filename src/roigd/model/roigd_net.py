@@ -136,16 +136,24 @@ class ROIGD(GeneralizedRCNN):
         """
         if not self._teacher:
             raise RoigdError("grasp_distill_weight > 0 needs a teacher grasp head (set_grasp_teacher)")
-        teacher = self._teacher[0]
+        with torch.no_grad():
+            return self._head_over_views(self._teacher[0], pooled, rois, image_sizes, views,
+                                         self.config.grasp_distill_flips)
 
+    def _head_over_views(self, head: GraspHead, pooled: Tensor, rois: list[Tensor], image_sizes: list[tuple[int, int]],
+                         views: MirrorViews, flips: tuple[str, ...]) -> tuple[Tensor, Tensor]:
+        """``head``'s class logits (R, A, 2) and deltas (R, A, 5) on R ROIs, averaged over the input and ``flips``.
+
+        pooled (R, C4, S, S): the ROIs' features in the input; rois: the same
+        R ROIs per image of the batch, pooled again in each view of ``views``
+        (:func:`flip_averaged`, :func:`unflip_head_output`).
+        """
         def outputs(flip: str | None) -> tuple[Tensor, Tensor]:
             if flip is None:
-                return teacher(pooled)
-            return teacher(views.pooled(self.roi_heads.box_roi_pool, FEATURE_NAME, rois, image_sizes, flip))
+                return head(pooled)
+            return head(views.pooled(self.roi_heads.box_roi_pool, FEATURE_NAME, rois, image_sizes, flip))
 
-        with torch.no_grad():
-            return flip_averaged(outputs, partial(unflip_head_output, grid=self.grid),
-                                 self.config.grasp_distill_flips)
+        return flip_averaged(outputs, partial(unflip_head_output, grid=self.grid), flips)
 
     def _detect(self, batch: Tensor, features: dict[str, Tensor], proposals: list[Tensor],
                 image_sizes: list[tuple[int, int]]) -> list[dict[str, Tensor]]:
@@ -165,15 +173,8 @@ class ROIGD(GeneralizedRCNN):
         index = torch.cat([d.roi_index + offset for d, offset in zip(detections, offsets)])
         rois = torch.cat(proposals)[index]
         counts = [d.boxes.shape[0] for d in detections]
-        kept = list(rois.split(counts))
-
-        def outputs(flip: str | None) -> tuple[Tensor, Tensor]:
-            if flip is None:
-                return self.grasp_head(pooled[index])
-            return self.grasp_head(views.pooled(self.roi_heads.box_roi_pool, FEATURE_NAME, kept, image_sizes, flip))
-
-        class_logits, deltas = flip_averaged(outputs, partial(unflip_head_output, grid=self.grid),
-                                             self.config.grasp_test_flips)
+        class_logits, deltas = self._head_over_views(self.grasp_head, pooled[index], list(rois.split(counts)),
+                                                     image_sizes, views, self.config.grasp_test_flips)
         top = decode_top_grasps(self.coder, class_logits, deltas, self.coder.anchors(rois, self.grid),
                                 candidates_per_object(self.config))
         scores = calibrate_scores(top.scores, self.config.grasp_score_calibration)
