@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import numpy as np
 import torch
 
 import roigd.train.calibrate as calibrate_module
 from roigd.cli.main import main
+from roigd.data.torch_dataset import GraspTorchDataset
 from roigd.data.vmrd import VMRDDataset
 from roigd.evaluation.calibration import GraspOutcomes, apply_platt
 from roigd.model.grasp_head import calibrate_scores
@@ -46,6 +48,46 @@ def test_calibration_is_written_and_applied(tmp_path, tiny_vmrd, monkeypatch) ->
         after = cal(image)[0]
     assert torch.equal(before["boxes"], after["boxes"]) and torch.equal(before["grasps"], after["grasps"])
     torch.testing.assert_close(after["grasp_scores"], calibrate_scores(before["grasp_scores"], (a, b)))
+
+
+def test_calibration_with_test_flips_fits_the_scores_of_the_flipped_head(tmp_path, tiny_vmrd, monkeypatch,
+                                                                           capsys) -> None:
+    # with flips the grasp head's logits are averages over the views: the fit must see those scores, and the
+    # written checkpoint must run with the flips it was fitted for
+    source = _save(tmp_path / "roigd.pt", "roigd", 0, 3, box_score_thresh=0.0)
+    rng = np.random.default_rng(1)
+    scores = rng.uniform(0.1, 0.5, 400)
+    right = rng.random(400) < apply_platt(scores, (2.0, 1.5))
+    runs = []
+
+    def outcomes(dataset, predictions, ids):
+        runs.append(predictions)
+        return GraspOutcomes(scores, right, np.arange(400) % 5 == 0, 80)
+
+    monkeypatch.setattr(calibrate_module, "grasp_outcomes", outcomes)
+    data = VMRDDataset(tiny_vmrd, split=None)
+    ids = data.split_ids("test")
+    plain = calibrate_checkpoint(source, data, ids, tmp_path / "plain.pt", progress=False)
+    flipped = calibrate_checkpoint(source, data, ids, tmp_path / "flips.pt", progress=False, test_flips=("h", "v"))
+    assert plain.test_flips == () and flipped.test_flips == ("h", "v")
+    fitted = runs[1][ids[0]].detections
+    assert fitted and any(not np.array_equal(a.grasp_scores, b.grasp_scores)
+                          for a, b in zip(fitted, runs[0][ids[0]].detections))
+    written = load_checkpoint(tmp_path / "flips.pt").model_config
+    assert written["grasp_test_flips"] == ["h", "v"]
+    assert load_checkpoint(tmp_path / "plain.pt").model_config["grasp_test_flips"] == []
+    raw = load_model(source, changes={"grasp_test_flips": ("h", "v")})
+    image = GraspTorchDataset(data.subset(ids[:1]), raw.label_map, raw.config.input_mode, with_targets=False)[0][0]
+    with torch.no_grad():
+        before = raw.model([image])[0]
+        after = load_model(tmp_path / "flips.pt").model([image])[0]
+    assert np.allclose(before["grasp_scores"][0].numpy(), fitted[0].grasp_scores, atol=1e-5)
+    torch.testing.assert_close(after["grasp_scores"], calibrate_scores(before["grasp_scores"],
+                                                                       flipped.calibration))
+    assert main(["calibrate", "--checkpoint", str(source), "--data", str(tiny_vmrd), "--format", "vmrd",
+                 "--split", "test", "--test-flips", "h", str(tmp_path / "cli.pt"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["test_flips"] == ["h"]
+    assert load_checkpoint(tmp_path / "cli.pt").model_config["grasp_test_flips"] == ["h"]
 
 
 def test_only_roigd_and_enough_grasps(tmp_path, tiny_vmrd, capsys) -> None:

@@ -163,7 +163,3 @@ def test_a_cascade_with_test_flips_is_calibrated_with_them(tmp_path, tiny_vmrd, 
                  "--test-flips", "h,v", str(tmp_path / "cli.pt"), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["test_flips"] == ["h", "v"]
     assert load_checkpoint(tmp_path / "cli.pt").model_config["grasp_test_flips"] == ["h", "v"]
-    roigd = _save(tmp_path / "roigd.pt", "roigd", 0, 3)
-    assert main(["calibrate", "--checkpoint", str(roigd), "--data", str(tiny_vmrd), "--format", "vmrd",
-                 "--test-flips", "h", str(tmp_path / "no.pt")]) == 2
-    assert "--test-flips is for a cascade" in capsys.readouterr().err

@@ -37,9 +37,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "than M metres above the table passed over, read from the depth images; e.g. "
                              "0.006), and write the check into the checkpoint; default: the checkpoint's")
     parser.add_argument("--test-flips", type=parse_test_flips, metavar="F",
-                        help="cascade only: choose the threshold with FCGN's test-time flips on (none, mirrors, "
-                             "all or a comma list, as in roigd eval), and write them into the checkpoint; default: "
-                             "the checkpoint's")
+                        help="fit with the test-time flips on (none, mirrors, all or a comma list, as in roigd "
+                             "eval): ROI-GD's grasp scores, or the cascade's threshold on FCGN's scores, averaged "
+                             "over the views; and write them into the checkpoint; default: the checkpoint's")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     parser.set_defaults(func=run)
 
@@ -57,18 +57,19 @@ def run(args: argparse.Namespace) -> int:
     checkpoint = load_checkpoint(args.checkpoint)
     if checkpoint.model_kind == "cascade":
         return _run_cascade(args, dataset, split_ids, checkpoint)
-    for option, value in (("--grasp-rule", args.grasp_rule), ("--min-grasp-height", args.min_grasp_height),
-                          ("--test-flips", args.test_flips)):
+    for option, value in (("--grasp-rule", args.grasp_rule), ("--min-grasp-height", args.min_grasp_height)):
         if value is not None:
             raise UsageError(f"{option} is for a cascade; {args.checkpoint} is a {checkpoint.model_kind} model")
     result = calibrate_checkpoint(args.checkpoint, dataset, split_ids, args.out, progress=not args.json,
-                                  checkpoint=checkpoint)
+                                  checkpoint=checkpoint, test_flips=args.test_flips)
     if args.json:
-        emit_json({"kind": "roigd", **asdict(result), "calibration": list(result.calibration), "out": str(args.out)})
+        emit_json({"kind": "roigd", **asdict(result), "calibration": list(result.calibration),
+                   "test_flips": list(result.test_flips), "out": str(args.out)})
         return 0
     a, b = result.calibration
+    flips = f" with test-time flips {','.join(result.test_flips)}" if result.test_flips else ""
     print(f"{args.out}: grasp score = sigmoid({a:.3f} logit(p) + {b:.3f}), fitted on {result.grasps} grasps "
-          f"of {result.objects} found objects")
+          f"of {result.objects} found objects{flips}")
     headers = ["score", "grasps", "mean score", "share right"]
     print("\nbefore\n" + format_table(headers, _rows(result.before)))
     print("\nafter\n" + format_table(headers, _rows(result.after)))

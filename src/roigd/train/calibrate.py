@@ -33,14 +33,20 @@ class CalibrationResult:
     best_above_half_before: float
     best_above_half_after: float
     best_right: float
+    test_flips: tuple[str, ...] = ()
 
 
 def calibrate_checkpoint(source: str | Path, dataset: GraspDataset, split_ids: Sequence[str] | None,
                          target: str | Path, progress: bool = True,
-                         checkpoint: Checkpoint | None = None) -> CalibrationResult:
+                         checkpoint: Checkpoint | None = None,
+                         test_flips: tuple[str, ...] | None = None) -> CalibrationResult:
     """Run the ROI-GD checkpoint ``source`` uncalibrated on ``split_ids``, fit, write ``target``.
 
     ``checkpoint``: ``source`` already loaded (read from ``source`` when None).
+    ``test_flips``: fit the scores the grasp head gives with these test-time
+    flips (``grasp_test_flips``, :mod:`roigd.model.test_flips`: its logits
+    are then averages over the views, which moves the scores), and write them
+    into ``target``; None: the checkpoint's setting.
 
     ``target`` is ``source`` with ``grasp_score_calibration`` set (weights,
     training state and everything else unchanged). UsageError for a model
@@ -51,6 +57,8 @@ def calibrate_checkpoint(source: str | Path, dataset: GraspDataset, split_ids: S
         raise UsageError(f"{source}: calibrate fits ROI-GD's grasp scores or the cascade's grasp threshold; "
                          f"this is a {checkpoint.model_kind} model")
     raw = ModelConfig.from_dict(checkpoint.model_config).replace(grasp_score_calibration=None)
+    if test_flips is not None:
+        raw = raw.replace(grasp_test_flips=tuple(test_flips))
     loaded = model_from_checkpoint(replace(checkpoint, model_config=raw.to_dict()), source=source)
     result = evaluate_loaded(loaded, dataset, split_ids, EvalRequest(progress=progress))
     ids = list(dataset.ids if split_ids is None else split_ids)
@@ -65,4 +73,4 @@ def calibrate_checkpoint(source: str | Path, dataset: GraspDataset, split_ids: S
                              after=reliability(calibrated, outcomes.right),
                              best_above_half_before=float(np.mean(outcomes.scores[best] > 0.5)),
                              best_above_half_after=float(np.mean(calibrated[best] > 0.5)),
-                             best_right=float(np.mean(outcomes.right[best])))
+                             best_right=float(np.mean(outcomes.right[best])), test_flips=raw.grasp_test_flips)
