@@ -41,11 +41,12 @@ def test_the_teacher_target_is_the_test_time_flip_average(flips, make_config) ->
         image_list, _ = model.transform(images)
         assert image_list.image_sizes[0] != image_list.image_sizes[1]
         batch = image_list.tensors
-        pooled = model.roi_heads.box_roi_pool({FEATURE_NAME: model.backbone(batch)}, boxes, image_list.image_sizes)
+        features = {FEATURE_NAME: model.backbone(batch)}
+        pooled = model.roi_heads.box_roi_pool(features, boxes, image_list.image_sizes)
         found = [Detections(boxes=b, labels=torch.ones(len(b), dtype=torch.int64), scores=torch.ones(len(b)),
                             roi_index=torch.arange(len(b))) for b in boxes]
         views = MirrorViews(model.backbone, batch)
-        expected = model._attach_grasps(views, pooled, boxes, found, image_list.image_sizes)
+        expected = model._attach_grasps(features, views, pooled, boxes, found, image_list.image_sizes)
         logits, deltas = model._teacher_outputs(pooled, boxes, image_list.image_sizes, MirrorViews(model.backbone,
                                                                                                    batch))
     rois = torch.cat(boxes)

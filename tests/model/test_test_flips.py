@@ -228,7 +228,7 @@ def test_roigd_grasps_averaged_over_all_views_are_exactly_symmetric(make_config)
         pooled = model.roi_heads.box_roi_pool(features, [objects], image_list.image_sizes)
         found = Detections(boxes=objects, labels=torch.ones(2, dtype=torch.int64), scores=torch.ones(2),
                            roi_index=torch.arange(2))
-        out = model._attach_grasps(MirrorViews(model.backbone, batch), pooled, [objects], [found],
+        out = model._attach_grasps(features, MirrorViews(model.backbone, batch), pooled, [objects], [found],
                                    image_list.image_sizes)[0]
         return out["grasps"], out["grasp_scores"]
 

@@ -67,6 +67,25 @@ def add_test_flips_arg(parser: argparse.ArgumentParser, note: str = "") -> None:
                              "checkpoint's setting (off)")
 
 
+def add_test_rois_arg(parser: argparse.ArgumentParser) -> None:
+    """``--test-rois M``: ROI-GD's grasps ranked by M ROIs of each object (:mod:`roigd.model.roi_votes`)."""
+    parser.add_argument("--test-rois", type=_at_least_one, metavar="M",
+                        help="ROI-GD (beyond the paper): rank each object's grasps by the grasp head's class scores "
+                             "averaged over M ROIs of it (its own proposal, its refined box, then the proposals "
+                             "overlapping that box), each at the same place; 1: the paper's one ROI; default: the "
+                             "checkpoint's setting (1)")
+
+
+def _at_least_one(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
+    return value
+
+
 def add_finger_room_args(parser: argparse.ArgumentParser, needs: str, cascade_note: str = "") -> None:
     """``--max-blockage M`` and ``--opening-margin M``: the finger-room check (:mod:`roigd.robot.finger_room`).
 

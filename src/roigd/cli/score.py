@@ -71,7 +71,8 @@ def checks_line(checks: dict) -> str:
              "finger-room check " + ("off" if checks["max_blockage"] is None else
                                      f"{checks['max_blockage']:g} m (opening margin {checks['opening_margin']:g} m)"),
              "test-time flips " + (",".join(checks["test_flips"]) or "off"),
-             "object flips " + (",".join(checks["box_test_flips"]) or "off")]
+             "object flips " + (",".join(checks["box_test_flips"]) or "off"),
+             "ROIs per object " + str(checks.get("test_rois", 1))]
     return "grasp checks: " + ", ".join(parts)
 
 

@@ -151,6 +151,14 @@ class ModelConfig:
             proposals mirrored with it (ROI-GD, Faster R-CNN and the cascade's
             detector; the backbone passes are shared with
             ``grasp_test_flips``). Not used in training.
+        grasp_test_rois: 1 (the paper) or M > 1: at inference ROI-GD's grasp
+            head also runs on up to M - 1 other ROIs of each kept detection
+            (its refined box, then the proposals overlapping it by at least
+            ``grasp_vote_iou``) and each anchor's class logits are averaged
+            with theirs at the same place (:mod:`roigd.model.roi_votes`).
+            Not used in training.
+        grasp_vote_iou: the IoU in [0, 1] a proposal needs with a detection's
+            box to vote on its grasps (0.5).
 
     FCGN and the cascade
         fcgn_top_k: grasps FCGN returns per image, best first.
@@ -219,6 +227,8 @@ class ModelConfig:
     grasp_min_height: float | None = None
     grasp_test_flips: tuple[str, ...] = ()
     box_test_flips: tuple[str, ...] = ()
+    grasp_test_rois: int = 1
+    grasp_vote_iou: float = 0.5
 
     fcgn_top_k: int = 100
     cascade_grasp_thresh: float = 0.25
@@ -233,7 +243,7 @@ class ModelConfig:
         _check_choice("cascade_grasp_rule", self.cascade_grasp_rule, CASCADE_GRASP_RULES)
         for name in ("min_size", "max_size", "size_divisible", "roi_size", "grasp_angles",
                      "detections_per_img", "grasp_top_k", "fcgn_top_k",
-                     "rpn_post_nms_top_n_test", "rpn_post_nms_top_n_train"):
+                     "rpn_post_nms_top_n_test", "rpn_post_nms_top_n_train", "grasp_test_rois"):
             if int(getattr(self, name)) < 1:
                 raise UsageError(f"model config: {name} must be >= 1, got {getattr(self, name)}")
         if self.grasp_head_channels is not None and self.grasp_head_channels < 4:
@@ -248,6 +258,8 @@ class ModelConfig:
         if any(not float(v) > 0 for v in (*self.rpn_anchor_sizes, *self.rpn_aspect_ratios)):
             raise UsageError(f"model config: rpn_anchor_sizes and rpn_aspect_ratios must be > 0, got "
                              f"{tuple(self.rpn_anchor_sizes)} and {tuple(self.rpn_aspect_ratios)}")
+        if not 0.0 <= float(self.grasp_vote_iou) <= 1.0:
+            raise UsageError(f"model config: grasp_vote_iou must be in [0, 1], got {self.grasp_vote_iou}")
         if self.grasp_positive_iou is not None and not 0.0 < float(self.grasp_positive_iou) <= 1.0:
             raise UsageError("model config: grasp_positive_iou must be in (0, 1] or None, "
                              f"got {self.grasp_positive_iou}")

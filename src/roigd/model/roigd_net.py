@@ -4,7 +4,9 @@ Flow: transform -> ResNet to C4 -> RPN -> RoIAlign (S x S) -> object head ->
 per-class NMS -> grasp head on the kept ROIs only (inference) / on the
 foreground ROIs matched to their objects (training). At inference the heads'
 outputs may be averaged over mirror images of the input
-(``grasp_test_flips``, ``box_test_flips``: :mod:`roigd.model.test_flips`).
+(``grasp_test_flips``, ``box_test_flips``: :mod:`roigd.model.test_flips`), and
+the grasp head's class scores over several ROIs of each object
+(``grasp_test_rois``: :mod:`roigd.model.roi_votes`).
 
 Shape shorthand: B images, N objects of an image, G grasps, R ROIs,
 S = ``roi_size``, k angles, A = S * S * k grasp anchors per ROI,
@@ -52,6 +54,7 @@ from roigd.model.grasp_coder import GraspCoder
 from roigd.model.grasp_head import GraspHead, calibrate_scores, decode_top_grasps
 from roigd.model.grasp_targets import assign_grasp_targets, grasp_losses
 from roigd.model.reach import candidates_per_object, reach_checked
+from roigd.model.roi_votes import vote_rois, voted_logits
 from roigd.model.test_flips import MirrorViews, flip_averaged, unflip_head_output
 
 
@@ -160,14 +163,17 @@ class ROIGD(GeneralizedRCNN):
         views = MirrorViews(self.backbone, batch)
         pooled, detections = detect_objects(self.roi_heads, features, proposals, image_sizes, views,
                                             self.config.box_test_flips)
-        return self._attach_grasps(views, pooled, proposals, detections, image_sizes)
+        return self._attach_grasps(features, views, pooled, proposals, detections, image_sizes)
 
-    def _attach_grasps(self, views: MirrorViews, pooled: Tensor, proposals: list[Tensor],
-                       detections: list[Detections], image_sizes: list[tuple[int, int]]) -> list[dict[str, Tensor]]:
+    def _attach_grasps(self, features: dict[str, Tensor], views: MirrorViews, pooled: Tensor,
+                       proposals: list[Tensor], detections: list[Detections],
+                       image_sizes: list[tuple[int, int]]) -> list[dict[str, Tensor]]:
         """Run the grasp head on the kept ROIs of all images at once and split per image.
 
         With ``grasp_test_flips`` its outputs are averaged over the batch and
-        its views (mirror images, ``views``, :mod:`roigd.model.test_flips`).
+        its views (mirror images, ``views``, :mod:`roigd.model.test_flips`);
+        with ``grasp_test_rois`` > 1 its class logits over other ROIs of each
+        detection (:meth:`_roi_votes`).
         """
         offsets = torch.tensor([0] + [p.shape[0] for p in proposals[:-1]], device=pooled.device).cumsum(0)
         index = torch.cat([d.roi_index + offset for d, offset in zip(detections, offsets)])
@@ -175,11 +181,34 @@ class ROIGD(GeneralizedRCNN):
         counts = [d.boxes.shape[0] for d in detections]
         class_logits, deltas = self._head_over_views(self.grasp_head, pooled[index], list(rois.split(counts)),
                                                      image_sizes, views, self.config.grasp_test_flips)
+        if self.config.grasp_test_rois > 1:
+            class_logits = self._roi_votes(features, views, proposals, detections, image_sizes, rois, class_logits)
         top = decode_top_grasps(self.coder, class_logits, deltas, self.coder.anchors(rois, self.grid),
                                 candidates_per_object(self.config))
         scores = calibrate_scores(top.scores, self.config.grasp_score_calibration)
         return [{"boxes": d.boxes, "labels": d.labels, "scores": d.scores, "grasps": g, "grasp_scores": s}
                 for d, g, s in zip(detections, top.grasps.split(counts), scores.split(counts))]
+
+    def _roi_votes(self, features: dict[str, Tensor], views: MirrorViews, proposals: list[Tensor],
+                   detections: list[Detections], image_sizes: list[tuple[int, int]], rois: Tensor,
+                   class_logits: Tensor) -> Tensor:
+        """The kept ROIs' (N, 4) class logits (N, A, 2) averaged with the votes of each detection's other ROIs.
+
+        The other ROIs (:func:`roigd.model.roi_votes.vote_rois`, ``grasp_test_rois`` - 1 per detection)
+        are pooled from the input's C4 (and its views, with ``grasp_test_flips``).
+        """
+        others = self.config.grasp_test_rois - 1
+        chosen = [vote_rois(d.boxes, d.roi_index, p, others, self.config.grasp_vote_iou)
+                  for d, p in zip(detections, proposals)]
+        other_rois = torch.cat([c[0] for c in chosen])  # (N, M', 4)
+        real = torch.cat([c[1] for c in chosen])
+        per_image = [c[0].reshape(-1, 4) for c in chosen]
+        pooled = self.roi_heads.box_roi_pool(features, per_image, image_sizes)
+        other_logits, _ = self._head_over_views(self.grasp_head, pooled, per_image, image_sizes, views,
+                                                self.config.grasp_test_flips)
+        n, anchors, _ = class_logits.shape
+        return voted_logits(class_logits, rois, other_logits.reshape(n, others, anchors, -1), other_rois, real,
+                            self.grid)
 
 
 def split_per_image(rois: Tensor, pos: Tensor, proposals: list[Tensor]) -> list[Tensor]:

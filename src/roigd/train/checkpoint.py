@@ -160,12 +160,14 @@ def model_from_checkpoint(checkpoint: Checkpoint, source: str | Path | None = No
 
 
 def inference_changes(min_grasp_height: float | None = None, test_flips: tuple[str, ...] | None = None,
-                      box_test_flips: tuple[str, ...] | None = None) -> dict[str, Any] | None:
+                      box_test_flips: tuple[str, ...] | None = None,
+                      test_rois: int | None = None) -> dict[str, Any] | None:
     """The ``changes`` of :func:`model_from_checkpoint` for settings of inference (None: keep the checkpoint's).
 
     min_grasp_height: metres, the reach check (``grasp_min_height``);
     test_flips, box_test_flips: the grasp head's and the object head's test-time
-    flips (``grasp_test_flips``, ``box_test_flips``; ``()`` off).
+    flips (``grasp_test_flips``, ``box_test_flips``; ``()`` off); test_rois:
+    ROIs per detection whose votes rank its grasps (``grasp_test_rois``; 1 off).
     """
     changes: dict[str, Any] = {}
     if min_grasp_height is not None:
@@ -174,6 +176,8 @@ def inference_changes(min_grasp_height: float | None = None, test_flips: tuple[s
         changes["grasp_test_flips"] = tuple(test_flips)
     if box_test_flips is not None:
         changes["box_test_flips"] = tuple(box_test_flips)
+    if test_rois is not None:
+        changes["grasp_test_rois"] = int(test_rois)
     return changes or None
 
 

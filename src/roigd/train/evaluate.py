@@ -106,7 +106,7 @@ class EvalResult:
     ``min_grasp_height`` (the reach check, the model's setting), ``max_blockage``
     and ``opening_margin`` (the finger-room check); and ``test_flips`` and
     ``box_test_flips``, the grasp head's and the object head's test-time flips
-    (lists, empty: off).
+    (lists, empty: off); ``test_rois``, ROI-GD's ROIs per detection (1: off).
     """
 
     predictions: list[ImagePredictions]
@@ -136,6 +136,9 @@ class EvalRequest:
         ``grasp_test_flips``, :mod:`roigd.model.test_flips`; ``()`` off); None:
         the checkpoint's setting (off unless it says otherwise); box_test_flips
         likewise for the object head (``box_test_flips``).
+    test_rois: ROIs per detection whose class scores rank ROI-GD's grasps
+        (the model's ``grasp_test_rois``, :mod:`roigd.model.roi_votes`; 1 off);
+        None: the checkpoint's setting (off unless it says otherwise).
     """
 
     checkpoint: str | Path | None = None
@@ -150,6 +153,7 @@ class EvalRequest:
     opening_margin: float | None = None
     test_flips: tuple[str, ...] | None = None
     box_test_flips: tuple[str, ...] | None = None
+    test_rois: int | None = None
 
     def finger_room(self) -> FingerRoom | None:
         """The finger-room check asked for, or None (UsageError for a margin without the check)."""
@@ -195,7 +199,8 @@ def grasp_checks(config: ModelConfig, room: FingerRoom | None) -> dict[str, floa
             "max_blockage": None if room is None else room.max_blockage,
             "opening_margin": None if room is None else room.opening_margin,
             "test_flips": list(config.grasp_test_flips),
-            "box_test_flips": list(config.box_test_flips)}
+            "box_test_flips": list(config.box_test_flips),
+            "test_rois": config.grasp_test_rois}
 
 
 def made_by(command: str, loaded: LoadedModel, checks: dict[str, float | list[str] | None]) -> dict[str, Any]:
@@ -208,7 +213,8 @@ def evaluate(dataset: GraspDataset, request: EvalRequest) -> EvalResult:
     """Load the requested checkpoint and evaluate it on ``request.split`` of ``dataset``."""
     if request.batch_size < 1:
         raise UsageError(f"batch size must be >= 1, got {request.batch_size}")
-    changes = inference_changes(request.min_grasp_height, request.test_flips, request.box_test_flips)
+    changes = inference_changes(request.min_grasp_height, request.test_flips, request.box_test_flips,
+                                request.test_rois)
     loaded = load_model(resolve_checkpoint(request.checkpoint), device=request.device, changes=changes)
     split_ids = dataset.split_ids(request.split) if request.split else None
     return evaluate_loaded(loaded, dataset, split_ids, request)

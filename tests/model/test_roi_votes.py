@@ -1,0 +1,132 @@
+"""ROI votes: each anchor's class logits averaged with other ROIs' at the same place; positions stay the own ROI's."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import roigd.model.roigd_net as roigd_net
+from roigd.errors import UsageError
+from roigd.model.factory import build_model
+from roigd.model.grasp_coder import GraspCoder
+from roigd.model.roi_votes import vote_rois, voted_logits
+
+GRID = (3, 4)
+K = 2
+
+
+def test_the_box_votes_first_then_the_proposals_closest_to_it() -> None:
+    proposals = torch.tensor([[0.0, 0.0, 10.0, 10.0],   # own proposal of detection 0
+                              [1.0, 0.0, 11.0, 10.0],   # IoU 0.82 with its box
+                              [0.0, 0.0, 10.0, 12.0],   # IoU 0.83
+                              [50.0, 50.0, 60.0, 60.0],  # far away: IoU 0
+                              [48.0, 50.0, 60.0, 60.0]])
+    boxes = torch.tensor([[0.0, 0.0, 10.0, 10.0], [50.0, 50.0, 60.0, 60.0]])
+    rois, real = vote_rois(boxes, torch.tensor([0, 4]), proposals, others=3, min_iou=0.5)
+    assert rois.shape == (2, 3, 4)
+    torch.testing.assert_close(rois[0], torch.stack([boxes[0], proposals[2], proposals[1]]))
+    assert real[0].tolist() == [True, True, True]
+    torch.testing.assert_close(rois[1, :2], torch.stack([boxes[1], proposals[3]]))
+    assert real[1].tolist() == [True, True, False]  # the third best overlaps it by 0: padded, not real
+    torch.testing.assert_close(rois[1, 2], proposals[4])
+    many, real = vote_rois(boxes, torch.tensor([0, 4]), proposals, others=7, min_iou=0.0)
+    assert many.shape == (2, 7, 4) and real.sum(1).tolist() == [5, 5]  # the box and the four other proposals
+
+
+def _logits(rois: int, generator: torch.Generator) -> torch.Tensor:
+    return torch.randn(rois, GRID[0] * GRID[1] * K, 2, generator=generator)
+
+
+def test_the_same_roi_with_the_same_logits_changes_nothing_and_unreal_rois_abstain() -> None:
+    gen = torch.Generator().manual_seed(0)
+    own = _logits(2, gen)
+    rois = torch.tensor([[0.0, 0.0, 40.0, 30.0], [10.0, 5.0, 30.0, 35.0]])
+    same = voted_logits(own, rois, own[:, None], rois[:, None], torch.ones(2, 1, dtype=torch.bool), GRID)
+    torch.testing.assert_close(same, own)
+    other = _logits(2, gen)[:, None]
+    unreal = voted_logits(own, rois, other, rois[:, None], torch.zeros(2, 1, dtype=torch.bool), GRID)
+    torch.testing.assert_close(unreal, own)
+    far = voted_logits(own, rois, other, rois[:, None] + 100.0, torch.ones(2, 1, dtype=torch.bool), GRID)
+    torch.testing.assert_close(far, own)
+
+
+def test_a_vote_comes_from_the_cell_that_holds_the_anchor_centre_at_the_same_angle() -> None:
+    # the other ROI is the own one moved right by one cell: own cell (r, c) lies in its cell (r, c - 1);
+    # the own first column lies outside it and keeps its logits
+    gen = torch.Generator().manual_seed(1)
+    gh, gw = GRID
+    own, other = _logits(1, gen), _logits(1, gen)
+    roi = torch.tensor([[0.0, 0.0, 40.0, 30.0]])
+    moved = roi + torch.tensor([10.0, 0.0, 10.0, 0.0])
+    out = voted_logits(own, roi, other[:, None], moved[:, None], torch.ones(1, 1, dtype=torch.bool), GRID)
+    own_cells, other_cells, out_cells = (t.reshape(gh, gw, K, 2) for t in (own[0], other[0], out[0]))
+    torch.testing.assert_close(out_cells[:, 0], own_cells[:, 0])
+    torch.testing.assert_close(out_cells[:, 1:], (own_cells[:, 1:] + other_cells[:, :-1]) / 2)
+
+
+def test_the_anchor_order_is_the_coders() -> None:
+    # voted_logits finds anchor centres from the anchor index: they must be GraspCoder's anchors
+    coder = GraspCoder(12.0, K, 0.4)
+    roi = torch.tensor([[3.0, 7.0, 43.0, 37.0]])
+    anchors = coder.anchors(roi, GRID)[0]
+    gen = torch.Generator().manual_seed(2)
+    own = _logits(1, gen)
+    for anchor in (0, 5, 13, anchors.shape[0] - 1):
+        x, y = anchors[anchor, :2]
+        tiny = torch.tensor([[x - 0.1, y - 0.1, x + 0.1, y + 0.1]])  # one ROI around this anchor's centre only
+        other = torch.full((1, 1, anchors.shape[0], 2), 0.0)
+        other[0, 0, :, 1] = 100.0
+        out = voted_logits(own, roi, other, tiny[:, None], torch.ones(1, 1, dtype=torch.bool), GRID)
+        changed = (out != own).any(-1)[0]
+        same_cell = torch.arange(anchors.shape[0]) // K == anchor // K
+        assert changed.tolist() == same_cell.tolist()
+
+
+def _run(model, image):
+    with torch.no_grad():
+        return model([image])[0]
+
+
+def test_the_network_pools_each_detections_own_votes(make_config, monkeypatch) -> None:
+    # every detection's votes are its own proposal again: the logits, so the grasps, must be exactly those
+    # without votes (votes mixed up between detections or images would change them)
+    torch.manual_seed(0)
+    plain = build_model("roigd", 3, make_config(box_score_thresh=0.0)).eval()
+    voted = build_model("roigd", 3, make_config(box_score_thresh=0.0, grasp_test_rois=3)).eval()
+    voted.load_state_dict(plain.state_dict())
+    image = torch.rand(3, 128, 128, generator=torch.Generator().manual_seed(3))
+    expected = _run(plain, image)
+    assert expected["boxes"].shape[0] >= 2
+
+    def own_proposal(boxes, roi_index, proposals, others, min_iou):
+        return proposals[roi_index][:, None].expand(-1, others, -1), torch.ones(len(boxes), others, dtype=torch.bool)
+
+    monkeypatch.setattr(roigd_net, "vote_rois", own_proposal)
+    same = _run(voted, image)
+    for key in expected:
+        torch.testing.assert_close(same[key], expected[key])
+    monkeypatch.undo()
+    real = _run(voted, image)
+    torch.testing.assert_close(real["boxes"], expected["boxes"])
+    assert not torch.equal(real["grasp_scores"], expected["grasp_scores"])
+
+
+def test_votes_only_reorder_the_own_rois_grasps(make_config) -> None:
+    # with every anchor decoded, the grasps with votes are those without, in another order
+    torch.manual_seed(0)
+    config = make_config(box_score_thresh=0.0, grasp_top_k=7 * 7 * 4)
+    plain = build_model("roigd", 3, config).eval()
+    voted = build_model("roigd", 3, config.replace(grasp_test_rois=4)).eval()
+    voted.load_state_dict(plain.state_dict())
+    image = torch.rand(3, 128, 128, generator=torch.Generator().manual_seed(3))
+    expected, got = _run(plain, image), _run(voted, image)
+    key = lambda g: tuple(round(v, 3) for v in g.tolist())  # noqa: E731
+    for a, b in zip(expected["grasps"], got["grasps"]):
+        assert sorted(map(key, a)) == sorted(map(key, b))
+
+
+def test_the_config_refuses_bad_votes(make_config) -> None:
+    with pytest.raises(UsageError, match="grasp_test_rois must be >= 1"):
+        make_config(grasp_test_rois=0)
+    with pytest.raises(UsageError, match="grasp_vote_iou must be in"):
+        make_config(grasp_vote_iou=1.5)
