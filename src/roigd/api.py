@@ -289,7 +289,7 @@ class Detector:
     def load(cls, path: str | Path | None = None, device: str | torch.device = "cpu",
              min_grasp_height: float | None = None, fold_batch_norm: bool = False,
              test_flips: tuple[str, ...] | None = None,
-             box_test_flips: tuple[str, ...] | None = None) -> "Detector":
+             box_test_flips: tuple[str, ...] | None = None, test_rois: int | None = None) -> "Detector":
         """Load a checkpoint (None: the shipped default model; UsageError if not installed).
 
         min_grasp_height: metres; pass over grasps whose centre lies less than
@@ -302,8 +302,11 @@ class Detector:
             images of it (some of ``"h"``, ``"v"``, ``"hv"``;
             :mod:`roigd.model.test_flips`); None: the checkpoint's setting (off).
         box_test_flips: the same for the object head (class scores and boxes).
+        test_rois: rank each object's grasps by the grasp head's class scores
+            over this many ROIs of it (:mod:`roigd.model.roi_votes`; ROI-GD);
+            None: the checkpoint's setting (1, off).
         """
-        changes = inference_changes(min_grasp_height, test_flips, box_test_flips)
+        changes = inference_changes(min_grasp_height, test_flips, box_test_flips, test_rois)
         loaded = load_model(resolve_checkpoint(path), device=device, changes=changes)
         if fold_batch_norm:
             fold_frozen_batch_norm(loaded.model)

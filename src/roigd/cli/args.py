@@ -67,13 +67,13 @@ def add_test_flips_arg(parser: argparse.ArgumentParser, note: str = "") -> None:
                              "checkpoint's setting (off)")
 
 
-def add_test_rois_arg(parser: argparse.ArgumentParser) -> None:
+def add_test_rois_arg(parser: argparse.ArgumentParser, note: str = "") -> None:
     """``--test-rois M``: ROI-GD's grasps ranked by M ROIs of each object (:mod:`roigd.model.roi_votes`)."""
     parser.add_argument("--test-rois", type=_at_least_one, metavar="M",
-                        help="ROI-GD (beyond the paper): rank each object's grasps by the grasp head's class scores "
-                             "averaged over M ROIs of it (its own proposal, its refined box, then the proposals "
-                             "overlapping that box), each at the same place; 1: the paper's one ROI; default: the "
-                             "checkpoint's setting (1)")
+                        help=f"ROI-GD{note} (beyond the paper): rank each object's grasps by the grasp head's "
+                             "class scores averaged over M ROIs of it (its own proposal, its refined box, then the "
+                             "proposals overlapping that box), each at the same place; 1: the paper's one ROI; "
+                             "default: the checkpoint's setting (1)")
 
 
 def _at_least_one(text: str) -> int:
