@@ -61,14 +61,16 @@ def test_cli_times_the_detector_on_a_real_image(shared_data, tiny_checkpoint, tm
     assert detector["image"] == str(image) and detector["objects"] >= 1  # the tiny model keeps every detection
     width, height = (int(v) for v in detector["size"].split("x"))
     assert width > 64 and height > 64  # the real picture, not the random input
-    assert detector["test_flips"] == detector["box_test_flips"] == []
+    assert detector["test_flips"] == detector["box_test_flips"] == [] and detector["test_rois"] == 1
     assert main(["bench", "--size", "64x64", "--runs", "1", "--proposals", "4", "--objects", "1", "--threads", "1",
                  "--detector", "--checkpoint", str(checkpoint), "--test-flips", "h",
-                 "--box-test-flips", "mirrors"]) == 0
+                 "--box-test-flips", "mirrors", "--test-rois", "3"]) == 0
     out = capsys.readouterr().out
-    assert "Detector (real weights)" in out and "flips of the grasps h, of the objects h,v,hv\n" in out
-    assert main(["bench", "--size", "64x64", "--runs", "1", "--test-flips", "all"]) == 2
-    assert "add --detector" in capsys.readouterr().err
+    assert "Detector (real weights)" in out
+    assert "flips of the grasps h, of the objects h,v,hv, ROI votes 3 ROIs\n" in out
+    for option in (["--test-flips", "all"], ["--test-rois", "2"]):
+        assert main(["bench", "--size", "64x64", "--runs", "1", *option]) == 2
+        assert "add --detector" in capsys.readouterr().err
 
 
 def test_fcgn_grasp_head_width_of_its_own() -> None:

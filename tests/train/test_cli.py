@@ -65,7 +65,7 @@ def test_eval_predictions_score_the_same_with_roigd_score(trained_run, tiny_vmrd
     from_eval = _json_of(capsys)
     checks = from_eval.pop("checks")
     assert checks == {"min_grasp_height": None, "max_blockage": None, "opening_margin": None,
-                      "test_flips": [], "box_test_flips": []}
+                      "test_flips": [], "box_test_flips": [], "test_rois": 1}
     written = json.loads(preds.read_text())
     assert sorted(i["image"] for i in written["images"]) == ["0006", "0007", "0008"]
     assert main(["score", "--data", str(tiny_vmrd), "--format", "vmrd", "--split", "test",
@@ -88,7 +88,8 @@ def test_eval_prints_a_table(trained_run, tiny_vmrd, capsys):
                  "--format", "vmrd", "--batch-size", "2"]) == 0
     out = capsys.readouterr().out
     assert "mAP with grasp" in out
-    assert "grasp checks: reach check off, finger-room check off, test-time flips off, object flips off" in out
+    assert ("grasp checks: reach check off, finger-room check off, test-time flips off, object flips off, "
+            "ROI votes off") in out
 
 
 def test_eval_with_test_flips_changes_grasps_not_objects(trained_run, tiny_vmrd, tmp_path, capsys):
@@ -109,6 +110,26 @@ def test_eval_with_test_flips_changes_grasps_not_objects(trained_run, tiny_vmrd,
     with pytest.raises(SystemExit) as refused:
         main(["eval", "--data", str(tiny_vmrd), "--format", "vmrd", "--test-flips", "h,x"])
     assert refused.value.code == 2 and "--test-flips" in capsys.readouterr().err
+
+
+def test_eval_with_roi_votes_reorders_grasps_and_keeps_objects(trained_run, tiny_vmrd, tmp_path, capsys):
+    runs = {}
+    for rois in ("1", "3"):
+        preds = tmp_path / f"rois{rois}.json"
+        assert main(["eval", "--checkpoint", str(trained_run / "latest.pt"), "--data", str(tiny_vmrd),
+                     "--format", "vmrd", "--split", "test", "--test-rois", rois, "--predictions", str(preds),
+                     "--json"]) == 0
+        runs[rois] = (_json_of(capsys), read_predictions(preds))
+    assert runs["3"][0]["checks"]["test_rois"] == 3 and runs["1"][0]["checks"]["test_rois"] == 1
+    assert runs["1"][0]["map_object"] == runs["3"][0]["map_object"]
+    plain, voted = runs["1"][1], runs["3"][1]
+    assert [d.score for p in plain.values() for d in p.detections] == \
+        [d.score for p in voted.values() for d in p.detections]
+    assert any(not np.array_equal(a.grasp_scores, b.grasp_scores) for image in plain
+               for a, b in zip(plain[image].detections, voted[image].detections))
+    with pytest.raises(SystemExit) as refused:
+        main(["eval", "--data", str(tiny_vmrd), "--format", "vmrd", "--test-rois", "0"])
+    assert refused.value.code == 2 and "--test-rois" in capsys.readouterr().err
 
 
 def test_test_flips_names() -> None:

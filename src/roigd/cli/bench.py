@@ -77,8 +77,9 @@ def run(args: argparse.Namespace) -> int:
     from roigd.model.bench import BenchSettings, run_benchmark
 
     width, height = parse_size(args.size)
-    if not args.detector and (args.test_flips is not None or args.box_test_flips is not None):
-        raise UsageError("--test-flips and --box-test-flips time the real detector: add --detector")
+    if not args.detector and (args.test_flips is not None or args.box_test_flips is not None
+                              or args.test_rois is not None):
+        raise UsageError("--test-flips, --box-test-flips and --test-rois time the real detector: add --detector")
     for name in ("proposals", "objects", "runs", "threads", "min_size", "max_size", "grasp_channels",
                  "fcgn_grasp_channels"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
@@ -131,7 +132,8 @@ def _detector_report(detector: dict) -> str:
     return (format_table(["call", "ms/image (median)", "ms/image (min)", "images/s", "objects found"], rows)
             + f"\n{detector['size']} image ({detector['image']}), {detector['checkpoint']}, test-time flips of the "
             f"grasps {','.join(detector['test_flips']) or 'off'}, of the objects "
-            f"{','.join(detector['box_test_flips']) or 'off'}, ROIs per object {detector['test_rois']}")
+            f"{','.join(detector['box_test_flips']) or 'off'}, ROI votes "
+            f"{'off' if detector['test_rois'] == 1 else str(detector['test_rois']) + ' ROIs'}")
 
 
 def _fcgn_width(info: dict) -> str:

@@ -72,7 +72,7 @@ def checks_line(checks: dict) -> str:
                                      f"{checks['max_blockage']:g} m (opening margin {checks['opening_margin']:g} m)"),
              "test-time flips " + (",".join(checks["test_flips"]) or "off"),
              "object flips " + (",".join(checks["box_test_flips"]) or "off"),
-             "ROIs per object " + str(checks.get("test_rois", 1))]
+             "ROI votes " + ("off" if checks.get("test_rois", 1) == 1 else f"{checks['test_rois']} ROIs")]
     return "grasp checks: " + ", ".join(parts)
 
 
