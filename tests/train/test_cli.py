@@ -24,6 +24,7 @@ from roigd.train.checkpoint import load_checkpoint
 from roigd.train.evaluate import resolve_checkpoint
 
 from .conftest import write_tiny_vmrd
+from .test_combine import _save
 
 TINY = ["--min-size", "64", "--max-size", "96", "--batch-size", "2", "--log-every", "1", "--seed", "1",
         "--lr", "0.02", "--warmup-steps", "1", "--checkpoint-every", "2"]
@@ -130,6 +131,10 @@ def test_eval_with_roi_votes_reorders_grasps_and_keeps_objects(trained_run, tiny
     with pytest.raises(SystemExit) as refused:
         main(["eval", "--data", str(tiny_vmrd), "--format", "vmrd", "--test-rois", "0"])
     assert refused.value.code == 2 and "--test-rois" in capsys.readouterr().err
+    fcgn = _save(tmp_path / "fcgn.pt", "fcgn", 0, 1)
+    assert main(["eval", "--checkpoint", str(fcgn), "--data", str(tiny_vmrd), "--format", "vmrd",
+                 "--test-rois", "2"]) == 2
+    assert "ROI votes (--test-rois) are for ROI-GD's grasp head; this is a fcgn model" in capsys.readouterr().err
 
 
 def test_test_flips_names() -> None:

@@ -24,7 +24,7 @@ import torch
 from torch import nn
 
 from roigd.data.torch_dataset import LabelMap
-from roigd.errors import DataError, RoigdError
+from roigd.errors import DataError, RoigdError, UsageError
 from roigd.fileio import atomic_open
 from roigd.model.config import ModelConfig
 from roigd.model.factory import MODEL_KINDS, build_model
@@ -147,6 +147,9 @@ def model_from_checkpoint(checkpoint: Checkpoint, source: str | Path | None = No
         raise DataError(source, f"bad config in checkpoint: {exc}") from None
     if changes:
         config = config.replace(**changes)
+        if changes.get("grasp_test_rois", 1) > 1 and checkpoint.model_kind != "roigd":
+            raise UsageError(f"{source}: ROI votes (--test-rois) are for ROI-GD's grasp head; this is a "
+                             f"{checkpoint.model_kind} model")
     offline = config.replace(weights=None, norm_layer=config.resolved_norm_layer)
     model = build_model(checkpoint.model_kind, label_map.num_classes, offline)
     try:
