@@ -93,19 +93,25 @@ def test_eval_prints_a_table(trained_run, tiny_vmrd, capsys):
             "ROI votes off") in out
 
 
-def test_eval_with_test_flips_changes_grasps_not_objects(trained_run, tiny_vmrd, tmp_path, capsys):
-    runs = {}
-    for flips in ("none", "h,vt"):
-        preds = tmp_path / f"{flips}.json"
-        assert main(["eval", "--checkpoint", str(trained_run / "latest.pt"), "--data", str(tiny_vmrd),
-                     "--format", "vmrd", "--split", "test", "--test-flips", flips, "--predictions", str(preds),
-                     "--json"]) == 0
-        runs[flips] = (_json_of(capsys), read_predictions(preds))
-    assert runs["h,vt"][0]["checks"]["test_flips"] == ["h", "vt"]
-    assert runs["none"][0]["map_object"] == runs["h,vt"][0]["map_object"]
-    plain, flipped = runs["none"][1], runs["h,vt"][1]
+def _eval_with(option: str, values: tuple[str, str], run, data, tmp_path, capsys) -> tuple[dict, dict, dict, dict]:
+    """``roigd eval --json`` of ``run`` with ``option`` at each of two values: their JSON and predictions, and
+    a check that the objects (scores, object mAP) are the same in both."""
+    runs = []
+    for k, value in enumerate(values):
+        preds = tmp_path / f"{option.strip('-')}-{k}.json"
+        assert main(["eval", "--checkpoint", str(run / "latest.pt"), "--data", str(data), "--format", "vmrd",
+                     "--split", "test", option, value, "--predictions", str(preds), "--json"]) == 0
+        runs.append((_json_of(capsys), read_predictions(preds)))
+    (first, plain), (second, other) = runs
+    assert first["map_object"] == second["map_object"]
     assert [d.score for p in plain.values() for d in p.detections] == \
-        [d.score for p in flipped.values() for d in p.detections]
+        [d.score for p in other.values() for d in p.detections]
+    return first, plain, second, other
+
+
+def test_eval_with_test_flips_changes_grasps_not_objects(trained_run, tiny_vmrd, tmp_path, capsys):
+    _, plain, result, flipped = _eval_with("--test-flips", ("none", "h,vt"), trained_run, tiny_vmrd, tmp_path, capsys)
+    assert result["checks"]["test_flips"] == ["h", "vt"]
     assert any(not np.array_equal(a.grasps, b.grasps) for image in plain
                for a, b in zip(plain[image].detections, flipped[image].detections))
     with pytest.raises(SystemExit) as refused:
@@ -114,18 +120,8 @@ def test_eval_with_test_flips_changes_grasps_not_objects(trained_run, tiny_vmrd,
 
 
 def test_eval_with_roi_votes_reorders_grasps_and_keeps_objects(trained_run, tiny_vmrd, tmp_path, capsys):
-    runs = {}
-    for rois in ("1", "3"):
-        preds = tmp_path / f"rois{rois}.json"
-        assert main(["eval", "--checkpoint", str(trained_run / "latest.pt"), "--data", str(tiny_vmrd),
-                     "--format", "vmrd", "--split", "test", "--test-rois", rois, "--predictions", str(preds),
-                     "--json"]) == 0
-        runs[rois] = (_json_of(capsys), read_predictions(preds))
-    assert runs["3"][0]["checks"]["test_rois"] == 3 and runs["1"][0]["checks"]["test_rois"] == 1
-    assert runs["1"][0]["map_object"] == runs["3"][0]["map_object"]
-    plain, voted = runs["1"][1], runs["3"][1]
-    assert [d.score for p in plain.values() for d in p.detections] == \
-        [d.score for p in voted.values() for d in p.detections]
+    one, plain, three, voted = _eval_with("--test-rois", ("1", "3"), trained_run, tiny_vmrd, tmp_path, capsys)
+    assert three["checks"]["test_rois"] == 3 and one["checks"]["test_rois"] == 1
     assert any(not np.array_equal(a.grasp_scores, b.grasp_scores) for image in plain
                for a, b in zip(plain[image].detections, voted[image].detections))
     with pytest.raises(SystemExit) as refused:
