@@ -13,6 +13,7 @@ from roigd.model.roi_votes import vote_rois, voted_logits
 
 GRID = (3, 4)
 K = 2
+CODER = GraspCoder(12.0, K, 0.4)
 
 
 def test_the_box_votes_first_then_the_proposals_closest_to_it() -> None:
@@ -41,12 +42,14 @@ def test_the_same_roi_with_the_same_logits_changes_nothing_and_unreal_rois_absta
     gen = torch.Generator().manual_seed(0)
     own = _logits(2, gen)
     rois = torch.tensor([[0.0, 0.0, 40.0, 30.0], [10.0, 5.0, 30.0, 35.0]])
-    same = voted_logits(own, rois, own[:, None], rois[:, None], torch.ones(2, 1, dtype=torch.bool), GRID)
+    anchors = CODER.anchors(rois, GRID)
+    yes, no = torch.ones(2, 1, dtype=torch.bool), torch.zeros(2, 1, dtype=torch.bool)
+    same = voted_logits(own, anchors, own[:, None], rois[:, None], yes, GRID)
     torch.testing.assert_close(same, own)
     other = _logits(2, gen)[:, None]
-    unreal = voted_logits(own, rois, other, rois[:, None], torch.zeros(2, 1, dtype=torch.bool), GRID)
+    unreal = voted_logits(own, anchors, other, rois[:, None], no, GRID)
     torch.testing.assert_close(unreal, own)
-    far = voted_logits(own, rois, other, rois[:, None] + 100.0, torch.ones(2, 1, dtype=torch.bool), GRID)
+    far = voted_logits(own, anchors, other, rois[:, None] + 100.0, yes, GRID)
     torch.testing.assert_close(far, own)
 
 
@@ -58,17 +61,17 @@ def test_a_vote_comes_from_the_cell_that_holds_the_anchor_centre_at_the_same_ang
     own, other = _logits(1, gen), _logits(1, gen)
     roi = torch.tensor([[0.0, 0.0, 40.0, 30.0]])
     moved = roi + torch.tensor([10.0, 0.0, 10.0, 0.0])
-    out = voted_logits(own, roi, other[:, None], moved[:, None], torch.ones(1, 1, dtype=torch.bool), GRID)
+    real = torch.ones(1, 1, dtype=torch.bool)
+    out = voted_logits(own, CODER.anchors(roi, GRID), other[:, None], moved[:, None], real, GRID)
     own_cells, other_cells, out_cells = (t.reshape(gh, gw, K, 2) for t in (own[0], other[0], out[0]))
     torch.testing.assert_close(out_cells[:, 0], own_cells[:, 0])
     torch.testing.assert_close(out_cells[:, 1:], (own_cells[:, 1:] + other_cells[:, :-1]) / 2)
 
 
 def test_the_anchor_order_is_the_coders() -> None:
-    # voted_logits finds anchor centres from the anchor index: they must be GraspCoder's anchors
-    coder = GraspCoder(12.0, K, 0.4)
+    # voted_logits finds each anchor's angle from its index: it must be GraspCoder's (cell row, column, angle) order
     roi = torch.tensor([[3.0, 7.0, 43.0, 37.0]])
-    anchors = coder.anchors(roi, GRID)[0]
+    anchors = CODER.anchors(roi, GRID)[0]
     gen = torch.Generator().manual_seed(2)
     own = _logits(1, gen)
     for anchor in (0, 5, 13, anchors.shape[0] - 1):
@@ -76,7 +79,7 @@ def test_the_anchor_order_is_the_coders() -> None:
         tiny = torch.tensor([[x - 0.1, y - 0.1, x + 0.1, y + 0.1]])  # one ROI around this anchor's centre only
         other = torch.full((1, 1, anchors.shape[0], 2), 0.0)
         other[0, 0, :, 1] = 100.0
-        out = voted_logits(own, roi, other, tiny[:, None], torch.ones(1, 1, dtype=torch.bool), GRID)
+        out = voted_logits(own, anchors[None], other, tiny[:, None], torch.ones(1, 1, dtype=torch.bool), GRID)
         changed = (out != own).any(-1)[0]
         same_cell = torch.arange(anchors.shape[0]) // K == anchor // K
         assert changed.tolist() == same_cell.tolist()

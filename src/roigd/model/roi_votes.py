@@ -37,13 +37,11 @@ def vote_rois(boxes: Tensor, roi_index: Tensor, proposals: Tensor, others: int,
     proposal, marked not real.
     """
     n = boxes.shape[0]
-    if others < 1 or n == 0:
-        return boxes.new_zeros((n, max(others, 0), 4)), torch.zeros((n, max(others, 0)), dtype=torch.bool,
-                                                                    device=boxes.device)
+    if others < 1:
+        return boxes.new_zeros((n, 0, 4)), torch.zeros((n, 0), dtype=torch.bool, device=boxes.device)
     iou = box_iou(boxes, proposals)  # (N, R)
     iou[torch.arange(n, device=boxes.device), roi_index] = -1.0
-    take = min(others - 1, proposals.shape[0])
-    best, order = iou.topk(take, dim=1) if take > 0 else (iou[:, :0], roi_index[:, None][:, :0])
+    best, order = iou.topk(min(others - 1, proposals.shape[0]), dim=1)
     chosen = torch.cat([boxes[:, None], proposals[order]], dim=1)
     real = torch.cat([torch.ones(n, 1, dtype=torch.bool, device=boxes.device), best >= min_iou], dim=1)
     own = proposals[roi_index][:, None].expand_as(chosen)
@@ -55,24 +53,22 @@ def vote_rois(boxes: Tensor, roi_index: Tensor, proposals: Tensor, others: int,
     return chosen, real
 
 
-def voted_logits(logits: Tensor, rois: Tensor, other_logits: Tensor, other_rois: Tensor, real: Tensor,
+def voted_logits(logits: Tensor, anchors: Tensor, other_logits: Tensor, other_rois: Tensor, real: Tensor,
                  grid: tuple[int, int]) -> Tensor:
     """The own ROIs' class logits (N, A, 2) averaged with the other ROIs' at the same places (module docstring).
 
-    logits (N, A, 2) and rois (N, 4): each detection's own ROI; other_logits
-    (N, M', A, 2) and other_rois (N, M', 4): its other ROIs, ``real`` (N, M')
-    those to use. Anchors in :mod:`roigd.model.grasp_coder`'s order (cell
-    row, cell column, angle).
+    logits (N, A, 2) and anchors (N, A, 5): each detection's own ROI's, the
+    anchors :meth:`roigd.model.grasp_coder.GraspCoder.anchors` gives (cell
+    row, cell column, angle order); other_logits (N, M', A, 2) and other_rois
+    (N, M', 4): its other ROIs, ``real`` (N, M') those to use.
     """
-    n, anchors, _ = logits.shape
+    n, count, _ = logits.shape
     if other_logits.shape[1] == 0 or n == 0:
         return logits
     gh, gw = grid
-    k = anchors // (gh * gw)
-    index = torch.arange(anchors, device=logits.device)
-    row, col, angle = index // (gw * k), (index // k) % gw, index % k
-    x = rois[:, None, 0] + (col[None].to(rois.dtype) + 0.5) * (rois[:, None, 2] - rois[:, None, 0]) / gw  # (N, A)
-    y = rois[:, None, 1] + (row[None].to(rois.dtype) + 0.5) * (rois[:, None, 3] - rois[:, None, 1]) / gh
+    k = count // (gh * gw)
+    angle = torch.arange(count, device=logits.device) % k
+    x, y = anchors[..., 0], anchors[..., 1]  # (N, A) each
     x1, y1, x2, y2 = (other_rois[..., i, None] for i in range(4))  # (N, M', 1) each
     other_col = torch.floor((x[:, None] - x1) / ((x2 - x1) / gw).clamp(min=1e-6))  # (N, M', A)
     other_row = torch.floor((y[:, None] - y1) / ((y2 - y1) / gh).clamp(min=1e-6))

@@ -181,21 +181,24 @@ class ROIGD(GeneralizedRCNN):
         counts = [d.boxes.shape[0] for d in detections]
         class_logits, deltas = self._head_over_views(self.grasp_head, pooled[index], list(rois.split(counts)),
                                                      image_sizes, views, self.config.grasp_test_flips)
+        anchors = self.coder.anchors(rois, self.grid)
         if self.config.grasp_test_rois > 1:
-            class_logits = self._roi_votes(features, views, proposals, detections, image_sizes, rois, class_logits)
-        top = decode_top_grasps(self.coder, class_logits, deltas, self.coder.anchors(rois, self.grid),
-                                candidates_per_object(self.config))
+            class_logits = self._roi_votes(features, views, proposals, detections, image_sizes, anchors,
+                                           class_logits)
+        top = decode_top_grasps(self.coder, class_logits, deltas, anchors, candidates_per_object(self.config))
         scores = calibrate_scores(top.scores, self.config.grasp_score_calibration)
         return [{"boxes": d.boxes, "labels": d.labels, "scores": d.scores, "grasps": g, "grasp_scores": s}
                 for d, g, s in zip(detections, top.grasps.split(counts), scores.split(counts))]
 
     def _roi_votes(self, features: dict[str, Tensor], views: MirrorViews, proposals: list[Tensor],
-                   detections: list[Detections], image_sizes: list[tuple[int, int]], rois: Tensor,
+                   detections: list[Detections], image_sizes: list[tuple[int, int]], anchors: Tensor,
                    class_logits: Tensor) -> Tensor:
-        """The kept ROIs' (N, 4) class logits (N, A, 2) averaged with the votes of each detection's other ROIs.
+        """The kept ROIs' class logits (N, A, 2) averaged with the votes of each detection's other ROIs.
 
-        The other ROIs (:func:`roigd.model.roi_votes.vote_rois`, ``grasp_test_rois`` - 1 per detection)
-        are pooled from the input's C4 (and its views, with ``grasp_test_flips``).
+        anchors (N, A, 5): the kept ROIs' grasp anchors. The other ROIs
+        (:func:`roigd.model.roi_votes.vote_rois`, ``grasp_test_rois`` - 1 per
+        detection) are pooled from the input's C4 (and its views, with
+        ``grasp_test_flips``).
         """
         others = self.config.grasp_test_rois - 1
         chosen = [vote_rois(d.boxes, d.roi_index, p, others, self.config.grasp_vote_iou)
@@ -206,9 +209,8 @@ class ROIGD(GeneralizedRCNN):
         pooled = self.roi_heads.box_roi_pool(features, per_image, image_sizes)
         other_logits, _ = self._head_over_views(self.grasp_head, pooled, per_image, image_sizes, views,
                                                 self.config.grasp_test_flips)
-        n, anchors, _ = class_logits.shape
-        return voted_logits(class_logits, rois, other_logits.reshape(n, others, anchors, -1), other_rois, real,
-                            self.grid)
+        votes = other_logits.reshape(*other_rois.shape[:2], *class_logits.shape[1:])  # (N, M', A, 2)
+        return voted_logits(class_logits, anchors, votes, other_rois, real, self.grid)
 
 
 def split_per_image(rois: Tensor, pos: Tensor, proposals: list[Tensor]) -> list[Tensor]:
