@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 from tqdm import tqdm
 
 from roigd.cli.args import add_test_flips_arg, add_test_rois_arg
-from roigd.cli.output import emit_json, format_table
+from roigd.cli.output import emit_json, format_table, roi_votes_text
 from roigd.errors import UsageError
 from roigd.model.config import BACKBONES, NORM_LAYERS, OBJECT_HEADS
 from roigd.train.presets import PRESETS, get_preset
@@ -132,8 +132,7 @@ def _detector_report(detector: dict) -> str:
     return (format_table(["call", "ms/image (median)", "ms/image (min)", "images/s", "objects found"], rows)
             + f"\n{detector['size']} image ({detector['image']}), {detector['checkpoint']}, test-time flips of the "
             f"grasps {','.join(detector['test_flips']) or 'off'}, of the objects "
-            f"{','.join(detector['box_test_flips']) or 'off'}, ROI votes "
-            f"{'off' if detector['test_rois'] == 1 else str(detector['test_rois']) + ' ROIs'}")
+            f"{','.join(detector['box_test_flips']) or 'off'}, ROI votes {roi_votes_text(detector['test_rois'])}")
 
 
 def _fcgn_width(info: dict) -> str:

@@ -33,6 +33,11 @@ def percent(share: float) -> str:
     return "-" if not math.isfinite(share) else f"{100 * share:.1f}%"
 
 
+def roi_votes_text(rois: int) -> str:
+    """For people: ROI-GD's ROI votes (``grasp_test_rois``, :mod:`roigd.model.roi_votes`), "off" for the paper's 1."""
+    return "off" if rois == 1 else f"{rois} ROIs"
+
+
 def format_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     """A plain-text table with aligned columns; floats printed with 4 digits."""
     def cell(v: Any) -> str:

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from roigd.cli.args import add_data_args, add_rank_arg
-from roigd.cli.output import emit_json, format_table, percent
+from roigd.cli.output import emit_json, format_table, percent, roi_votes_text
 from roigd.data.registry import open_dataset
 from roigd.evaluation.affiliation import Affiliation
 from roigd.evaluation.predictions import read_predictions_file
@@ -72,7 +72,7 @@ def checks_line(checks: dict) -> str:
                                      f"{checks['max_blockage']:g} m (opening margin {checks['opening_margin']:g} m)"),
              "test-time flips " + (",".join(checks["test_flips"]) or "off"),
              "object flips " + (",".join(checks["box_test_flips"]) or "off"),
-             "ROI votes " + ("off" if checks.get("test_rois", 1) == 1 else f"{checks['test_rois']} ROIs")]
+             "ROI votes " + roi_votes_text(checks.get("test_rois", 1))]
     return "grasp checks: " + ", ".join(parts)
 
 
