@@ -147,9 +147,9 @@ def model_from_checkpoint(checkpoint: Checkpoint, source: str | Path | None = No
         raise DataError(source, f"bad config in checkpoint: {exc}") from None
     if changes:
         config = config.replace(**changes)
-        if changes.get("grasp_test_rois", 1) > 1 and checkpoint.model_kind != "roigd":
-            raise UsageError(f"{source}: ROI votes (--test-rois) are for ROI-GD's grasp head; this is a "
-                             f"{checkpoint.model_kind} model")
+    if config.grasp_test_rois > 1 and checkpoint.model_kind != "roigd":
+        raise UsageError(f"{source}: ROI votes (--test-rois) are for ROI-GD's grasp head; this is a "
+                         f"{checkpoint.model_kind} model")
     offline = config.replace(weights=None, norm_layer=config.resolved_norm_layer)
     model = build_model(checkpoint.model_kind, label_map.num_classes, offline)
     try:
