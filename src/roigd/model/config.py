@@ -275,7 +275,7 @@ class ModelConfig:
                 raise UsageError(f"model config: {name} must be a tuple of distinct values of "
                                  f"{', '.join(TEST_FLIPS)}, got {flips!r}")
         for name in ("grasp_test_flips", "grasp_distill_flips"):
-            if self.grasp_angles % 2 and any(f.endswith("t") for f in getattr(self, name)):
+            if self.grasp_angles % 2 and any(transposes(f) for f in getattr(self, name)):
                 raise UsageError(f"model config: {name} with a transpose (t) need an even grasp_angles, "
                                  f"got {self.grasp_angles}")
         if any(v is not None and len(v) != 3 for v in (self.image_mean, self.image_std)):
@@ -343,6 +343,11 @@ class ModelConfig:
             raise UsageError(f"model config: unknown field(s) {', '.join(unknown)}")
         values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
         return cls(**values)
+
+
+def transposes(flip: str) -> bool:
+    """Whether the view ``flip`` of :data:`TEST_FLIPS` swaps x and y (``"t"``, ``"ht"``, ``"vt"``, ``"hvt"``)."""
+    return flip.endswith("t")
 
 
 def valid_flips(flips: tuple[str, ...]) -> bool:

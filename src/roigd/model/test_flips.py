@@ -41,7 +41,7 @@ from collections.abc import Callable, Sequence
 import torch
 from torch import Tensor
 
-from roigd.model.config import TEST_FLIPS, TEST_MIRRORS
+from roigd.model.config import TEST_FLIPS, TEST_MIRRORS, transposes
 
 FLIPS = TEST_FLIPS
 """The test-time views: mirrors ``"h"``, ``"v"``, ``"hv"``, transposes ``"t"``, ``"ht"``, ``"vt"``, ``"hvt"``."""
@@ -55,15 +55,11 @@ def _mirror(flip: str) -> str:
     return flip.replace("t", "")
 
 
-def _transposed(flip: str) -> bool:
-    return flip.endswith("t")
-
-
 def flip_images(batch: Tensor, flip: str) -> Tensor:
     """The batch (B, C, H, W) in the view ``flip`` (one of :data:`FLIPS`); (B, C, W, H) for a transpose."""
     dims = [d for axis, d in (("v", -2), ("h", -1)) if axis in flip]
     out = torch.flip(batch, dims) if dims else batch
-    return out.transpose(-2, -1) if _transposed(flip) else out
+    return out.transpose(-2, -1) if transposes(flip) else out
 
 
 def flip_boxes(boxes: Tensor, flip: str, height: float, width: float) -> Tensor:
@@ -73,14 +69,14 @@ def flip_boxes(boxes: Tensor, flip: str, height: float, width: float) -> Tensor:
         x1, x2 = width - x2, width - x1
     if "v" in flip:
         y1, y2 = height - y2, height - y1
-    if _transposed(flip):
+    if transposes(flip):
         x1, y1, x2, y2 = y1, x1, y2, x2
     return torch.stack([x1, y1, x2, y2], dim=-1)
 
 
 def flip_size(size: tuple[int, int], flip: str) -> tuple[int, int]:
     """An input's (height, width) in the view ``flip``: swapped under a transpose."""
-    return (size[1], size[0]) if _transposed(flip) else size
+    return (size[1], size[0]) if transposes(flip) else size
 
 
 def _mirror_signs(like: Tensor, fields: int, flip: str) -> Tensor:
@@ -107,7 +103,7 @@ def unflip_head_output(class_logits: Tensor, deltas: Tensor, grid: tuple[int, in
     own sides) change places under the transpose.
     """
     mirror = _mirror(flip)
-    if _transposed(flip):
+    if transposes(flip):
         class_logits, deltas = _untranspose_head_output(class_logits, deltas, grid)
     if not mirror:
         return class_logits, deltas
@@ -153,7 +149,7 @@ def unflip_box_output(class_logits: Tensor, box_regression: Tensor, flip: str) -
     """
     rois = box_regression.shape[0]
     per_class = box_regression.reshape(rois, -1, 4)
-    if _transposed(flip):
+    if transposes(flip):
         per_class = per_class[..., [1, 0, 3, 2]]
     per_class = per_class * _mirror_signs(box_regression, 4, _mirror(flip))
     return class_logits, per_class.reshape(rois, -1)
