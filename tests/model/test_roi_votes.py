@@ -114,6 +114,27 @@ def test_the_network_pools_each_detections_own_votes(make_config, monkeypatch) -
     assert not torch.equal(real["grasp_scores"], expected["grasp_scores"])
 
 
+def test_padding_alone_changes_nothing_and_the_head_skips_it(make_config, monkeypatch) -> None:
+    # a detection with no real other ROI keeps its own logits; the head runs on no ROI of the padding
+    torch.manual_seed(0)
+    plain = build_model("roigd", 3, make_config(box_score_thresh=0.0)).eval()
+    voted = build_model("roigd", 3, make_config(box_score_thresh=0.0, grasp_test_rois=3)).eval()
+    voted.load_state_dict(plain.state_dict())
+    image = torch.rand(3, 128, 128, generator=torch.Generator().manual_seed(3))
+    expected = _run(plain, image)
+
+    def padding_only(boxes, roi_index, proposals, others, min_iou):
+        return proposals[roi_index][:, None].expand(-1, others, -1), torch.zeros(len(boxes), others, dtype=torch.bool)
+
+    monkeypatch.setattr(roigd_net, "vote_rois", padding_only)
+    seen: list[int] = []
+    voted.grasp_head.register_forward_hook(lambda module, args, out: seen.append(args[0].shape[0]))
+    same = _run(voted, image)
+    for key in expected:
+        torch.testing.assert_close(same[key], expected[key])
+    assert seen == [expected["boxes"].shape[0], 0]
+
+
 def test_votes_only_reorder_the_own_rois_grasps(make_config) -> None:
     # with every anchor decoded, the grasps with votes are those without, in another order
     torch.manual_seed(0)

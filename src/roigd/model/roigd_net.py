@@ -198,18 +198,20 @@ class ROIGD(GeneralizedRCNN):
         anchors (N, A, 5): the kept ROIs' grasp anchors. The other ROIs
         (:func:`roigd.model.roi_votes.vote_rois`, ``grasp_test_rois`` - 1 per
         detection) are pooled from the input's C4 (and its views, with
-        ``grasp_test_flips``).
+        ``grasp_test_flips``); the head runs on the real ones only (the
+        padding abstains).
         """
         others = self.config.grasp_test_rois - 1
         chosen = [vote_rois(d.boxes, d.roi_index, p, others, self.config.grasp_vote_iou)
                   for d, p in zip(detections, proposals)]
         other_rois = torch.cat([c[0] for c in chosen])  # (N, M', 4)
         real = torch.cat([c[1] for c in chosen])
-        per_image = [c[0].reshape(-1, 4) for c in chosen]
+        per_image = [rois[is_real] for rois, is_real in chosen]  # (n_i, 4) each, detection by detection
         pooled = self.roi_heads.box_roi_pool(features, per_image, image_sizes)
-        other_logits, _ = self._head_over_views(self.grasp_head, pooled, per_image, image_sizes, views,
-                                                self.config.grasp_test_flips)
-        votes = other_logits.reshape(*other_rois.shape[:2], *class_logits.shape[1:])  # (N, M', A, 2)
+        real_logits, _ = self._head_over_views(self.grasp_head, pooled, per_image, image_sizes, views,
+                                               self.config.grasp_test_flips)
+        votes = class_logits.new_zeros((*other_rois.shape[:2], *class_logits.shape[1:]))  # (N, M', A, 2)
+        votes[real] = real_logits
         return voted_logits(class_logits, anchors, votes, other_rois, real, self.grid)
 
 
