@@ -90,14 +90,20 @@ def _run(model, image):
         return model([image])[0]
 
 
+def _plain_and_voted(make_config, rois: int, **config):
+    """The same random network without and with ROI votes of ``rois`` ROIs, and a random image."""
+    torch.manual_seed(0)
+    base = make_config(box_score_thresh=0.0, **config)
+    plain = build_model("roigd", 3, base).eval()
+    voted = build_model("roigd", 3, base.replace(grasp_test_rois=rois)).eval()
+    voted.load_state_dict(plain.state_dict())
+    return plain, voted, torch.rand(3, 128, 128, generator=torch.Generator().manual_seed(3))
+
+
 def test_the_network_pools_each_detections_own_votes(make_config, monkeypatch) -> None:
     # every detection's votes are its own proposal again: the logits, so the grasps, must be exactly those
     # without votes (votes mixed up between detections or images would change them)
-    torch.manual_seed(0)
-    plain = build_model("roigd", 3, make_config(box_score_thresh=0.0)).eval()
-    voted = build_model("roigd", 3, make_config(box_score_thresh=0.0, grasp_test_rois=3)).eval()
-    voted.load_state_dict(plain.state_dict())
-    image = torch.rand(3, 128, 128, generator=torch.Generator().manual_seed(3))
+    plain, voted, image = _plain_and_voted(make_config, 3)
     expected = _run(plain, image)
     assert expected["boxes"].shape[0] >= 2
 
@@ -116,11 +122,7 @@ def test_the_network_pools_each_detections_own_votes(make_config, monkeypatch) -
 
 def test_padding_alone_changes_nothing_and_the_head_skips_it(make_config, monkeypatch) -> None:
     # a detection with no real other ROI keeps its own logits; the head runs on no ROI of the padding
-    torch.manual_seed(0)
-    plain = build_model("roigd", 3, make_config(box_score_thresh=0.0)).eval()
-    voted = build_model("roigd", 3, make_config(box_score_thresh=0.0, grasp_test_rois=3)).eval()
-    voted.load_state_dict(plain.state_dict())
-    image = torch.rand(3, 128, 128, generator=torch.Generator().manual_seed(3))
+    plain, voted, image = _plain_and_voted(make_config, 3)
     expected = _run(plain, image)
 
     def padding_only(boxes, roi_index, proposals, others, min_iou):
@@ -137,12 +139,7 @@ def test_padding_alone_changes_nothing_and_the_head_skips_it(make_config, monkey
 
 def test_votes_only_reorder_the_own_rois_grasps(make_config) -> None:
     # with every anchor decoded, the grasps with votes are those without, in another order
-    torch.manual_seed(0)
-    config = make_config(box_score_thresh=0.0, grasp_top_k=7 * 7 * 4)
-    plain = build_model("roigd", 3, config).eval()
-    voted = build_model("roigd", 3, config.replace(grasp_test_rois=4)).eval()
-    voted.load_state_dict(plain.state_dict())
-    image = torch.rand(3, 128, 128, generator=torch.Generator().manual_seed(3))
+    plain, voted, image = _plain_and_voted(make_config, 4, grasp_top_k=7 * 7 * 4)
     expected, got = _run(plain, image), _run(voted, image)
     key = lambda g: tuple(round(v, 3) for v in g.tolist())  # noqa: E731
     for a, b in zip(expected["grasps"], got["grasps"]):
