@@ -289,7 +289,8 @@ class Detector:
     def load(cls, path: str | Path | None = None, device: str | torch.device = "cpu",
              min_grasp_height: float | None = None, fold_batch_norm: bool = False,
              test_flips: tuple[str, ...] | None = None,
-             box_test_flips: tuple[str, ...] | None = None, test_rois: int | None = None) -> "Detector":
+             box_test_flips: tuple[str, ...] | None = None, test_rois: int | None = None,
+             grasp_roi: str | None = None) -> "Detector":
         """Load a checkpoint (None: the shipped default model; UsageError if not installed).
 
         min_grasp_height: metres; pass over grasps whose centre lies less than
@@ -305,8 +306,11 @@ class Detector:
         test_rois: rank each object's grasps by the grasp head's class scores
             over this many ROIs of it (:mod:`roigd.model.roi_votes`; ROI-GD);
             None: the checkpoint's setting (1, off).
+        grasp_roi: the ROI the grasp head sees, ``"proposal"`` (the paper) or
+            ``"box"`` (the detection's refined box; ROI-GD); None: the
+            checkpoint's setting (``"proposal"``).
         """
-        changes = inference_changes(min_grasp_height, test_flips, box_test_flips, test_rois)
+        changes = inference_changes(min_grasp_height, test_flips, box_test_flips, test_rois, grasp_roi)
         loaded = load_model(resolve_checkpoint(path), device=device, changes=changes)
         if fold_batch_norm:
             fold_frozen_batch_norm(loaded.model)

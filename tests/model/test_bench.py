@@ -62,13 +62,14 @@ def test_cli_times_the_detector_on_a_real_image(shared_data, tiny_checkpoint, tm
     width, height = (int(v) for v in detector["size"].split("x"))
     assert width > 64 and height > 64  # the real picture, not the random input
     assert detector["test_flips"] == detector["box_test_flips"] == [] and detector["test_rois"] == 1
+    assert detector["grasp_roi"] == "proposal"
     assert main(["bench", "--size", "64x64", "--runs", "1", "--proposals", "4", "--objects", "1", "--threads", "1",
                  "--detector", "--checkpoint", str(checkpoint), "--test-flips", "h",
-                 "--box-test-flips", "mirrors", "--test-rois", "3"]) == 0
+                 "--box-test-flips", "mirrors", "--test-rois", "3", "--grasp-roi", "box"]) == 0
     out = capsys.readouterr().out
     assert "Detector (real weights)" in out
-    assert "flips of the grasps h, of the objects h,v,hv, ROI votes 3 ROIs\n" in out
-    for option in (["--test-flips", "all"], ["--test-rois", "2"]):
+    assert "flips of the grasps h, of the objects h,v,hv, ROI votes 3 ROIs, grasp ROI box\n" in out
+    for option in (["--test-flips", "all"], ["--test-rois", "2"], ["--grasp-roi", "box"]):
         assert main(["bench", "--size", "64x64", "--runs", "1", *option]) == 2
         assert "add --detector" in capsys.readouterr().err
 

@@ -30,8 +30,13 @@ def test_the_box_votes_first_then_the_proposals_closest_to_it() -> None:
     torch.testing.assert_close(rois[1, :2], torch.stack([boxes[1], proposals[3]]))
     assert real[1].tolist() == [True, True, False]  # the third best overlaps it by 0: padded, not real
     torch.testing.assert_close(rois[1, 2], proposals[4])
-    many, real = vote_rois(boxes, torch.tensor([0, 4]), proposals, others=7, min_iou=0.0)
-    assert many.shape == (2, 7, 4) and real.sum(1).tolist() == [5, 5]  # the box and the four other proposals
+    many, real_many = vote_rois(boxes, torch.tensor([0, 4]), proposals, others=7, min_iou=0.0)
+    assert many.shape == (2, 7, 4) and real_many.sum(1).tolist() == [5, 5]  # the box and the four other proposals
+    # the grasp head's own ROI the box: its proposal votes first, the others as before
+    own_box, real_own_box = vote_rois(boxes, torch.tensor([0, 4]), proposals, others=3, min_iou=0.5, box_is_own=True)
+    torch.testing.assert_close(own_box[1, 0], proposals[4])
+    torch.testing.assert_close(own_box[:, 1:], rois[:, 1:])
+    assert torch.equal(real_own_box, real)
 
 
 def _logits(rois: int, generator: torch.Generator) -> torch.Tensor:
@@ -107,7 +112,7 @@ def test_the_network_pools_each_detections_own_votes(make_config, monkeypatch) -
     expected = _run(plain, image)
     assert expected["boxes"].shape[0] >= 2
 
-    def own_proposal(boxes, roi_index, proposals, others, min_iou):
+    def own_proposal(boxes, roi_index, proposals, others, min_iou, box_is_own):
         return proposals[roi_index][:, None].expand(-1, others, -1), torch.ones(len(boxes), others, dtype=torch.bool)
 
     monkeypatch.setattr(roigd_net, "vote_rois", own_proposal)
@@ -125,7 +130,7 @@ def test_padding_alone_changes_nothing_and_the_head_skips_it(make_config, monkey
     plain, voted, image = _plain_and_voted(make_config, 3)
     expected = _run(plain, image)
 
-    def padding_only(boxes, roi_index, proposals, others, min_iou):
+    def padding_only(boxes, roi_index, proposals, others, min_iou, box_is_own):
         return proposals[roi_index][:, None].expand(-1, others, -1), torch.zeros(len(boxes), others, dtype=torch.bool)
 
     monkeypatch.setattr(roigd_net, "vote_rois", padding_only)
@@ -137,13 +142,31 @@ def test_padding_alone_changes_nothing_and_the_head_skips_it(make_config, monkey
     assert seen == [expected["boxes"].shape[0], 0]
 
 
-def test_votes_only_reorder_the_own_rois_grasps(make_config) -> None:
+@pytest.mark.parametrize("own_roi", ["proposal", "box"])
+def test_votes_only_reorder_the_own_rois_grasps(make_config, own_roi: str) -> None:
     # with every anchor decoded, the grasps with votes are those without, in another order
-    plain, voted, image = _plain_and_voted(make_config, 4, grasp_top_k=7 * 7 * 4)
+    plain, voted, image = _plain_and_voted(make_config, 4, grasp_top_k=7 * 7 * 4, grasp_test_roi=own_roi)
     expected, got = _run(plain, image), _run(voted, image)
     key = lambda g: tuple(round(v, 3) for v in g.tolist())  # noqa: E731
     for a, b in zip(expected["grasps"], got["grasps"]):
         assert sorted(map(key, a)) == sorted(map(key, b))
+
+
+def test_the_grasp_head_on_the_refined_box(make_config) -> None:
+    # grasp_test_roi="box": the head sees each detection's refined box; with the object head's box deltas zero
+    # that box is the proposal itself, so the grasps must be exactly the proposal's
+    plain, boxed, image = _plain_and_voted(make_config, 1)
+    boxed.config = boxed.config.replace(grasp_test_roi="box")
+    expected, got = _run(plain, image), _run(boxed, image)
+    torch.testing.assert_close(got["boxes"], expected["boxes"])
+    assert not torch.allclose(got["grasps"], expected["grasps"])
+    for model in (plain, boxed):
+        torch.nn.init.zeros_(model.roi_heads.box_predictor.bbox_pred.weight)
+        torch.nn.init.zeros_(model.roi_heads.box_predictor.bbox_pred.bias)
+    expected, got = _run(plain, image), _run(boxed, image)
+    assert expected["boxes"].shape[0] >= 2
+    for key in expected:
+        torch.testing.assert_close(got[key], expected[key])
 
 
 def test_the_config_refuses_bad_votes(make_config) -> None:
@@ -151,3 +174,5 @@ def test_the_config_refuses_bad_votes(make_config) -> None:
         make_config(grasp_test_rois=0)
     with pytest.raises(UsageError, match="grasp_vote_iou must be in"):
         make_config(grasp_vote_iou=1.5)
+    with pytest.raises(UsageError, match="grasp_test_roi"):
+        make_config(grasp_test_roi="image")

@@ -115,7 +115,7 @@ def test_eval_puts_free_grasps_first_and_says_what_it_needs(tmp_path: Path, tiny
     assert main([*args, "--predictions", str(tmp_path / "room.json"), "--max-blockage", "0.005", "--json"]) == 0
     checks = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["checks"]
     assert checks == {"min_grasp_height": None, "max_blockage": 0.005, "opening_margin": 0.01, "test_flips": [],
-                      "box_test_flips": [], "test_rois": 1}
+                      "box_test_flips": [], "test_rois": 1, "grasp_roi": "proposal"}
     dataset, room = open_dataset(data, "vmrd"), FingerRoom()
     plain, checked = read_predictions(tmp_path / "plain.json"), read_predictions(tmp_path / "room.json")
     moved = 0

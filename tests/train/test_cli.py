@@ -66,7 +66,7 @@ def test_eval_predictions_score_the_same_with_roigd_score(trained_run, tiny_vmrd
     from_eval = _json_of(capsys)
     checks = from_eval.pop("checks")
     assert checks == {"min_grasp_height": None, "max_blockage": None, "opening_margin": None,
-                      "test_flips": [], "box_test_flips": [], "test_rois": 1}
+                      "test_flips": [], "box_test_flips": [], "test_rois": 1, "grasp_roi": "proposal"}
     written = json.loads(preds.read_text())
     assert sorted(i["image"] for i in written["images"]) == ["0006", "0007", "0008"]
     assert main(["score", "--data", str(tiny_vmrd), "--format", "vmrd", "--split", "test",
@@ -90,7 +90,7 @@ def test_eval_prints_a_table(trained_run, tiny_vmrd, capsys):
     out = capsys.readouterr().out
     assert "mAP with grasp" in out
     assert ("grasp checks: reach check off, finger-room check off, test-time flips off, object flips off, "
-            "ROI votes off") in out
+            "ROI votes off, grasp ROI proposal") in out
 
 
 def _eval_with(option: str, values: tuple[str, str], run, data, tmp_path, capsys) -> tuple[dict, dict, dict, dict]:
@@ -131,6 +131,22 @@ def test_eval_with_roi_votes_reorders_grasps_and_keeps_objects(trained_run, tiny
     assert main(["eval", "--checkpoint", str(fcgn), "--data", str(tiny_vmrd), "--format", "vmrd",
                  "--test-rois", "2"]) == 2
     assert "ROI votes (--test-rois) are for ROI-GD's grasp head; this is a fcgn model" in capsys.readouterr().err
+
+
+def test_eval_with_the_grasp_head_on_the_refined_box(trained_run, tiny_vmrd, tmp_path, capsys):
+    proposal, plain, box, boxed = _eval_with("--grasp-roi", ("proposal", "box"), trained_run, tiny_vmrd, tmp_path,
+                                             capsys)
+    assert proposal["checks"]["grasp_roi"] == "proposal" and box["checks"]["grasp_roi"] == "box"
+    assert any(not np.array_equal(a.grasps, b.grasps) for image in plain
+               for a, b in zip(plain[image].detections, boxed[image].detections))
+    with pytest.raises(SystemExit) as refused:
+        main(["eval", "--data", str(tiny_vmrd), "--format", "vmrd", "--grasp-roi", "image"])
+    assert refused.value.code == 2 and "--grasp-roi" in capsys.readouterr().err
+    fcgn = _save(tmp_path / "fcgn.pt", "fcgn", 0, 1)
+    assert main(["eval", "--checkpoint", str(fcgn), "--data", str(tiny_vmrd), "--format", "vmrd",
+                 "--grasp-roi", "box"]) == 2
+    assert "the refined box (--grasp-roi box) is for ROI-GD's grasp head; this is a fcgn model" in \
+        capsys.readouterr().err
 
 
 def test_test_flips_names() -> None:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from roigd.data.registry import FORMATS
 from roigd.evaluation.metrics import RANKINGS
-from roigd.model.config import TEST_FLIPS, TEST_MIRRORS, valid_flips
+from roigd.model.config import GRASP_TEST_ROIS, TEST_FLIPS, TEST_MIRRORS, valid_flips
 from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_OPENING_MARGIN
 
 DEFAULT_CHECKPOINT_HELP = "checkpoint file (default: the shipped default model)"
@@ -67,13 +67,18 @@ def add_test_flips_arg(parser: argparse.ArgumentParser, note: str = "") -> None:
                              "checkpoint's setting (off)")
 
 
-def add_test_rois_arg(parser: argparse.ArgumentParser, note: str = "") -> None:
-    """``--test-rois M``: ROI-GD's grasps ranked by M ROIs of each object (:mod:`roigd.model.roi_votes`)."""
+def add_grasp_roi_args(parser: argparse.ArgumentParser, note: str = "") -> None:
+    """``--grasp-roi R`` and ``--test-rois M``: the ROIs ROI-GD's grasp head sees at inference
+    (``ModelConfig.grasp_test_roi``; :mod:`roigd.model.roi_votes`)."""
+    parser.add_argument("--grasp-roi", choices=GRASP_TEST_ROIS,
+                        help=f"ROI-GD{note}: the ROI each object's grasps are found in: proposal (the paper: the "
+                             "RPN proposal the object head scored) or box (beyond the paper: the object's refined "
+                             "box); default: the checkpoint's setting (proposal)")
     parser.add_argument("--test-rois", type=_at_least_one, metavar="M",
                         help=f"ROI-GD{note} (beyond the paper): rank each object's grasps by the grasp head's "
-                             "class scores averaged over M ROIs of it (its own proposal, its refined box, then the "
-                             "proposals overlapping that box), each at the same place; 1: the paper's one ROI; "
-                             "default: the checkpoint's setting (1)")
+                             "class scores averaged over M ROIs of it (its own ROI, the other of its proposal and "
+                             "its refined box, then the proposals overlapping that box), each at the same place; "
+                             "1: the paper's one ROI; default: the checkpoint's setting (1)")
 
 
 def _at_least_one(text: str) -> int:

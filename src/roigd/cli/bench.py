@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 from tqdm import tqdm
 
-from roigd.cli.args import add_test_flips_arg, add_test_rois_arg
+from roigd.cli.args import add_grasp_roi_args, add_test_flips_arg
 from roigd.cli.output import emit_json, format_table, roi_votes_text
 from roigd.errors import UsageError
 from roigd.model.config import BACKBONES, NORM_LAYERS, OBJECT_HEADS
@@ -55,7 +55,7 @@ def register(subparsers) -> None:
     parser.add_argument("--checkpoint", type=Path, help="checkpoint for --detector (default: the shipped model)")
     parser.add_argument("--image", type=Path, help="image for --detector (default: the random input of --size)")
     add_test_flips_arg(parser, " (with --detector)")
-    add_test_rois_arg(parser, ", with --detector")
+    add_grasp_roi_args(parser, ", with --detector")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(func=run)
 
@@ -78,8 +78,9 @@ def run(args: argparse.Namespace) -> int:
 
     width, height = parse_size(args.size)
     if not args.detector and (args.test_flips is not None or args.box_test_flips is not None
-                              or args.test_rois is not None):
-        raise UsageError("--test-flips, --box-test-flips and --test-rois time the real detector: add --detector")
+                              or args.test_rois is not None or args.grasp_roi is not None):
+        raise UsageError("--test-flips, --box-test-flips, --test-rois and --grasp-roi time the real detector: "
+                         "add --detector")
     for name in ("proposals", "objects", "runs", "threads", "min_size", "max_size", "grasp_channels",
                  "fcgn_grasp_channels"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
@@ -112,7 +113,8 @@ def _time_detector(args: argparse.Namespace, settings) -> dict:
 
     checkpoint = resolve_checkpoint(args.checkpoint)
     detector = Detector.load(checkpoint, fold_batch_norm=settings.fold_batch_norm, test_flips=args.test_flips,
-                             box_test_flips=args.box_test_flips, test_rois=args.test_rois)
+                             box_test_flips=args.box_test_flips, test_rois=args.test_rois,
+                             grasp_roi=args.grasp_roi)
     if args.image is not None:
         from roigd.data.io import read_rgb
 
@@ -122,7 +124,8 @@ def _time_detector(args: argparse.Namespace, settings) -> dict:
     timing = time_detector(detector, image, runs=settings.runs, warmup=settings.warmup, threads=settings.threads)
     flips = {"test_flips": list(detector.loaded.config.grasp_test_flips),
              "box_test_flips": list(detector.loaded.config.box_test_flips),
-             "test_rois": detector.loaded.config.grasp_test_rois}
+             "test_rois": detector.loaded.config.grasp_test_rois,
+             "grasp_roi": detector.loaded.config.grasp_test_roi}
     return {"checkpoint": str(checkpoint), "image": str(args.image) if args.image else "random", **flips, **timing}
 
 
@@ -132,7 +135,8 @@ def _detector_report(detector: dict) -> str:
     return (format_table(["call", "ms/image (median)", "ms/image (min)", "images/s", "objects found"], rows)
             + f"\n{detector['size']} image ({detector['image']}), {detector['checkpoint']}, test-time flips of the "
             f"grasps {','.join(detector['test_flips']) or 'off'}, of the objects "
-            f"{','.join(detector['box_test_flips']) or 'off'}, ROI votes {roi_votes_text(detector['test_rois'])}")
+            f"{','.join(detector['box_test_flips']) or 'off'}, ROI votes {roi_votes_text(detector['test_rois'])}, "
+            f"grasp ROI {detector['grasp_roi']}")
 
 
 def _fcgn_width(info: dict) -> str:

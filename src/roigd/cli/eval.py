@@ -9,10 +9,10 @@ from roigd.cli.args import (
     add_checkpoint_arg,
     add_data_args,
     add_finger_room_args,
+    add_grasp_roi_args,
     add_rank_arg,
     add_reach_arg,
     add_test_flips_arg,
-    add_test_rois_arg,
 )
 from roigd.cli.output import emit_json
 from roigd.cli.score import checks_line, format_result
@@ -38,7 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_finger_room_args(parser, "each scene's depth and camera, Depth/ and Scenes/ of `roigd synth`",
                          " (the cascade: take the closest free candidate)")
     add_test_flips_arg(parser)
-    add_test_rois_arg(parser)
+    add_grasp_roi_args(parser)
     add_rank_arg(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     parser.set_defaults(func=run)
@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
                           batch_size=args.batch_size, device=args.device, min_grasp_height=args.min_grasp_height,
                           rank=args.rank, max_blockage=args.max_blockage, opening_margin=args.opening_margin,
                           test_flips=args.test_flips, box_test_flips=args.box_test_flips,
-                          test_rois=args.test_rois)
+                          test_rois=args.test_rois, grasp_roi=args.grasp_roi)
     result = evaluate(dataset, request)
     if args.json:
         emit_json({**result.score.to_dict(), "checks": result.checks})

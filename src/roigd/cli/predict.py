@@ -40,9 +40,9 @@ import numpy as np
 from roigd.cli.args import (
     add_checkpoint_arg,
     add_finger_room_args,
+    add_grasp_roi_args,
     add_reach_arg,
     add_test_flips_arg,
-    add_test_rois_arg,
 )
 from roigd.cli.output import emit_json, format_table
 from roigd.errors import UsageError
@@ -77,7 +77,7 @@ def register(subparsers) -> None:
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="device (default: cpu)")
     add_reach_arg(parser)
     add_test_flips_arg(parser)
-    add_test_rois_arg(parser)
+    add_grasp_roi_args(parser)
     parser.add_argument("--fold-bn", action="store_true",
                         help="fold the backbone's frozen batch norm into its convolutions: the same detections, "
                              "a faster network on a CPU (about a third off the default model's time here)")
@@ -116,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
     room = asked_finger_room(args.max_blockage, args.opening_margin)
     detector = Detector.load(args.checkpoint, device=args.device, min_grasp_height=args.min_grasp_height,
                              fold_batch_norm=args.fold_bn, test_flips=args.test_flips,
-                             box_test_flips=args.box_test_flips, test_rois=args.test_rois)
+                             box_test_flips=args.box_test_flips, test_rois=args.test_rois,
+                             grasp_roi=args.grasp_roi)
     if args.target not in (None, ANY_TARGET):  # before any image is read: grasp_for would say so on the first
         check_class_name(args.target, detector.class_names, "--target")
     if args.target == ANY_TARGET and ANY_TARGET in detector.class_names:

@@ -72,7 +72,8 @@ def checks_line(checks: dict) -> str:
                                      f"{checks['max_blockage']:g} m (opening margin {checks['opening_margin']:g} m)"),
              "test-time flips " + (",".join(checks["test_flips"]) or "off"),
              "object flips " + (",".join(checks["box_test_flips"]) or "off"),
-             "ROI votes " + roi_votes_text(checks.get("test_rois", 1))]
+             "ROI votes " + roi_votes_text(checks.get("test_rois", 1)),
+             "grasp ROI " + checks.get("grasp_roi", "proposal")]
     return "grasp checks: " + ", ".join(parts)
 
 

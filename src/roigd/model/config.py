@@ -25,6 +25,7 @@ DEPTH_ENCODINGS = ("standardised", "height")
 OBJECT_HEADS = ("res5", "light")
 CASCADE_GRASP_RULES = ("closest", "best-of-closest")
 NORM_LAYERS = ("auto", "frozen_bn", "bn", "gn")
+GRASP_TEST_ROIS = ("proposal", "box")
 TEST_MIRRORS = ("h", "v", "hv")
 TEST_FLIPS = TEST_MIRRORS + ("t", "ht", "vt", "hvt")
 
@@ -159,6 +160,11 @@ class ModelConfig:
             Not used in training.
         grasp_vote_iou: the IoU in [0, 1] a proposal needs with a detection's
             box to vote on its grasps (0.5).
+        grasp_test_roi: the ROI ROI-GD's grasp head sees at inference:
+            ``proposal`` (the paper: the RPN proposal the object head scored)
+            or ``box`` (beyond the paper: the detection's refined box, pooled
+            again; training pools proposals and the ground-truth boxes, so a
+            tight box is a kind of ROI the head knows). Not used in training.
 
     FCGN and the cascade
         fcgn_top_k: grasps FCGN returns per image, best first.
@@ -229,6 +235,7 @@ class ModelConfig:
     box_test_flips: tuple[str, ...] = ()
     grasp_test_rois: int = 1
     grasp_vote_iou: float = 0.5
+    grasp_test_roi: str = "proposal"
 
     fcgn_top_k: int = 100
     cascade_grasp_thresh: float = 0.25
@@ -241,6 +248,7 @@ class ModelConfig:
         _check_choice("object_head", self.object_head, OBJECT_HEADS)
         _check_choice("norm_layer", self.norm_layer, NORM_LAYERS)
         _check_choice("cascade_grasp_rule", self.cascade_grasp_rule, CASCADE_GRASP_RULES)
+        _check_choice("grasp_test_roi", self.grasp_test_roi, GRASP_TEST_ROIS)
         for name in ("min_size", "max_size", "size_divisible", "roi_size", "grasp_angles",
                      "detections_per_img", "grasp_top_k", "fcgn_top_k",
                      "rpn_post_nms_top_n_test", "rpn_post_nms_top_n_train", "grasp_test_rois"):

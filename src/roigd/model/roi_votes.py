@@ -3,7 +3,8 @@
 Beyond the paper; off by default (``ModelConfig.grasp_test_rois``; 1 = the
 paper: each kept detection's grasps come from the one proposal it came from).
 With ``M > 1`` the grasp head also runs on up to ``M - 1`` other ROIs of the
-same object: the detection's own refined box first, then the image's other
+same object: the detection's own refined box first (its proposal, when the
+head's own ROI is the box: ``grasp_test_roi``), then the image's other
 proposals whose IoU with that box is at least ``grasp_vote_iou``, closest
 first. Each of them sees the object through another crop of C4, so each says
 of the same place on the object whether a grasp is there. Every anchor of the
@@ -27,14 +28,15 @@ from torchvision.ops import box_iou
 
 
 def vote_rois(boxes: Tensor, roi_index: Tensor, proposals: Tensor, others: int,
-              min_iou: float) -> tuple[Tensor, Tensor]:
+              min_iou: float, box_is_own: bool = False) -> tuple[Tensor, Tensor]:
     """The other ROIs (N, M', 4) of each of an image's N detections, and which are real (N, M') bool.
 
     boxes (N, 4) the detections' refined boxes; roi_index (N,) the proposal
     each came from; proposals (R, 4); all px of the network input. Per
-    detection: its box, then the proposals other than its own with IoU >=
-    ``min_iou`` with the box, highest IoU first; padded with the own
-    proposal, marked not real.
+    detection: its box (its proposal when ``box_is_own``: the grasp head's
+    own ROI is then the box, ``ModelConfig.grasp_test_roi``), then the
+    proposals other than its own with IoU >= ``min_iou`` with the box,
+    highest IoU first; padded with the own proposal, marked not real.
     """
     n = boxes.shape[0]
     if others < 1:
@@ -42,7 +44,8 @@ def vote_rois(boxes: Tensor, roi_index: Tensor, proposals: Tensor, others: int,
     iou = box_iou(boxes, proposals)  # (N, R)
     iou[torch.arange(n, device=boxes.device), roi_index] = -1.0
     best, order = iou.topk(min(others - 1, proposals.shape[0]), dim=1)
-    chosen = torch.cat([boxes[:, None], proposals[order]], dim=1)
+    first = proposals[roi_index] if box_is_own else boxes
+    chosen = torch.cat([first[:, None], proposals[order]], dim=1)
     real = torch.cat([torch.ones(n, 1, dtype=torch.bool, device=boxes.device), best >= min_iou], dim=1)
     own = proposals[roi_index][:, None].expand_as(chosen)
     chosen = torch.where(real[..., None], chosen, own)

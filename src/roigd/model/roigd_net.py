@@ -6,7 +6,8 @@ foreground ROIs matched to their objects (training). At inference the heads'
 outputs may be averaged over mirror images of the input
 (``grasp_test_flips``, ``box_test_flips``: :mod:`roigd.model.test_flips`), and
 the grasp head's class scores over several ROIs of each object
-(``grasp_test_rois``: :mod:`roigd.model.roi_votes`).
+(``grasp_test_rois``: :mod:`roigd.model.roi_votes`); the grasp head may see
+each detection's refined box instead of its proposal (``grasp_test_roi``).
 
 Shape shorthand: B images, N objects of an image, G grasps, R ROIs,
 S = ``roi_size``, k angles, A = S * S * k grasp anchors per ROI,
@@ -173,13 +174,13 @@ class ROIGD(GeneralizedRCNN):
         With ``grasp_test_flips`` its outputs are averaged over the batch and
         its views (mirror images, ``views``, :mod:`roigd.model.test_flips`);
         with ``grasp_test_rois`` > 1 its class logits over other ROIs of each
-        detection (:meth:`_roi_votes`).
+        detection (:meth:`_roi_votes`). pooled: the object head's RoIAlign
+        of all ``proposals``.
         """
-        offsets = torch.tensor([0] + [p.shape[0] for p in proposals[:-1]], device=pooled.device).cumsum(0)
-        index = torch.cat([d.roi_index + offset for d, offset in zip(detections, offsets)])
-        rois = torch.cat(proposals)[index]
         counts = [d.boxes.shape[0] for d in detections]
-        class_logits, deltas = self._head_over_views(self.grasp_head, pooled[index], list(rois.split(counts)),
+        per_image, pooled = self._grasp_rois(features, pooled, proposals, detections, image_sizes)
+        rois = torch.cat(per_image)
+        class_logits, deltas = self._head_over_views(self.grasp_head, pooled, per_image,
                                                      image_sizes, views, self.config.grasp_test_flips)
         anchors = self.coder.anchors(rois, self.grid)
         if self.config.grasp_test_rois > 1:
@@ -189,6 +190,22 @@ class ROIGD(GeneralizedRCNN):
         scores = calibrate_scores(top.scores, self.config.grasp_score_calibration)
         return [{"boxes": d.boxes, "labels": d.labels, "scores": d.scores, "grasps": g, "grasp_scores": s}
                 for d, g, s in zip(detections, top.grasps.split(counts), scores.split(counts))]
+
+    def _grasp_rois(self, features: dict[str, Tensor], pooled: Tensor, proposals: list[Tensor],
+                    detections: list[Detections], image_sizes: list[tuple[int, int]]) -> tuple[list[Tensor], Tensor]:
+        """The ROIs the grasp head sees (per image (n_i, 4) px of the input) and their RoIAlign (N, C4, S, S).
+
+        ``grasp_test_roi``: each detection's proposal (the paper; its pooling
+        is taken from ``pooled``, the object head's) or its refined box
+        (pooled again).
+        """
+        if self.config.grasp_test_roi == "box":
+            boxes = [d.boxes for d in detections]
+            return boxes, self.roi_heads.box_roi_pool(features, boxes, image_sizes)
+        offsets = torch.tensor([0] + [p.shape[0] for p in proposals[:-1]], device=pooled.device).cumsum(0)
+        index = torch.cat([d.roi_index + offset for d, offset in zip(detections, offsets)])
+        rois = torch.cat(proposals)[index]
+        return list(rois.split([d.boxes.shape[0] for d in detections])), pooled[index]
 
     def _roi_votes(self, features: dict[str, Tensor], views: MirrorViews, proposals: list[Tensor],
                    detections: list[Detections], image_sizes: list[tuple[int, int]], anchors: Tensor,
@@ -202,7 +219,8 @@ class ROIGD(GeneralizedRCNN):
         padding abstains).
         """
         others = self.config.grasp_test_rois - 1
-        chosen = [vote_rois(d.boxes, d.roi_index, p, others, self.config.grasp_vote_iou)
+        box_is_own = self.config.grasp_test_roi == "box"
+        chosen = [vote_rois(d.boxes, d.roi_index, p, others, self.config.grasp_vote_iou, box_is_own)
                   for d, p in zip(detections, proposals)]
         other_rois = torch.cat([c[0] for c in chosen])  # (N, M', 4)
         real = torch.cat([c[1] for c in chosen])

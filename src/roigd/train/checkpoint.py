@@ -147,9 +147,12 @@ def model_from_checkpoint(checkpoint: Checkpoint, source: str | Path | None = No
         raise DataError(source, f"bad config in checkpoint: {exc}") from None
     if changes:
         config = config.replace(**changes)
-    if config.grasp_test_rois > 1 and checkpoint.model_kind != "roigd":
-        raise UsageError(f"{source}: ROI votes (--test-rois) are for ROI-GD's grasp head; this is a "
-                         f"{checkpoint.model_kind} model")
+    if checkpoint.model_kind != "roigd":
+        for asked, option in ((config.grasp_test_rois > 1, "ROI votes (--test-rois) are"),
+                              (config.grasp_test_roi != "proposal", "the refined box (--grasp-roi box) is")):
+            if asked:
+                raise UsageError(f"{source}: {option} for ROI-GD's grasp head; this is a "
+                                 f"{checkpoint.model_kind} model")
     offline = config.replace(weights=None, norm_layer=config.resolved_norm_layer)
     model = build_model(checkpoint.model_kind, label_map.num_classes, offline)
     try:
@@ -164,13 +167,15 @@ def model_from_checkpoint(checkpoint: Checkpoint, source: str | Path | None = No
 
 def inference_changes(min_grasp_height: float | None = None, test_flips: tuple[str, ...] | None = None,
                       box_test_flips: tuple[str, ...] | None = None,
-                      test_rois: int | None = None) -> dict[str, Any] | None:
+                      test_rois: int | None = None, grasp_roi: str | None = None) -> dict[str, Any] | None:
     """The ``changes`` of :func:`model_from_checkpoint` for settings of inference (None: keep the checkpoint's).
 
     min_grasp_height: metres, the reach check (``grasp_min_height``);
     test_flips, box_test_flips: the grasp head's and the object head's test-time
     flips (``grasp_test_flips``, ``box_test_flips``; ``()`` off); test_rois:
-    ROIs per detection whose votes rank its grasps (``grasp_test_rois``; 1 off).
+    ROIs per detection whose votes rank its grasps (``grasp_test_rois``; 1 off);
+    grasp_roi: the ROI ROI-GD's grasp head sees, ``proposal`` or ``box``
+    (``grasp_test_roi``).
     """
     changes: dict[str, Any] = {}
     if min_grasp_height is not None:
@@ -181,6 +186,8 @@ def inference_changes(min_grasp_height: float | None = None, test_flips: tuple[s
         changes["box_test_flips"] = tuple(box_test_flips)
     if test_rois is not None:
         changes["grasp_test_rois"] = int(test_rois)
+    if grasp_roi is not None:
+        changes["grasp_test_roi"] = grasp_roi
     return changes or None
 
 

@@ -106,7 +106,8 @@ class EvalResult:
     ``min_grasp_height`` (the reach check, the model's setting), ``max_blockage``
     and ``opening_margin`` (the finger-room check); and ``test_flips`` and
     ``box_test_flips``, the grasp head's and the object head's test-time flips
-    (lists, empty: off); ``test_rois``, ROI-GD's ROIs per detection (1: off).
+    (lists, empty: off); ``test_rois``, ROI-GD's ROIs per detection (1: off);
+    ``grasp_roi``, the ROI its grasp head saw (``proposal``, the paper, or ``box``).
     """
 
     predictions: list[ImagePredictions]
@@ -139,6 +140,9 @@ class EvalRequest:
     test_rois: ROIs per detection whose class scores rank ROI-GD's grasps
         (the model's ``grasp_test_rois``, :mod:`roigd.model.roi_votes`; 1 off);
         None: the checkpoint's setting (off unless it says otherwise).
+    grasp_roi: the ROI ROI-GD's grasp head sees (the model's
+        ``grasp_test_roi``: ``proposal``, the paper, or ``box``, the refined
+        box); None: the checkpoint's setting.
     """
 
     checkpoint: str | Path | None = None
@@ -154,6 +158,7 @@ class EvalRequest:
     test_flips: tuple[str, ...] | None = None
     box_test_flips: tuple[str, ...] | None = None
     test_rois: int | None = None
+    grasp_roi: str | None = None
 
     def finger_room(self) -> FingerRoom | None:
         """The finger-room check asked for, or None (UsageError for a margin without the check)."""
@@ -200,7 +205,8 @@ def grasp_checks(config: ModelConfig, room: FingerRoom | None) -> dict[str, floa
             "opening_margin": None if room is None else room.opening_margin,
             "test_flips": list(config.grasp_test_flips),
             "box_test_flips": list(config.box_test_flips),
-            "test_rois": config.grasp_test_rois}
+            "test_rois": config.grasp_test_rois,
+            "grasp_roi": config.grasp_test_roi}
 
 
 def made_by(command: str, loaded: LoadedModel, checks: dict[str, float | list[str] | None]) -> dict[str, Any]:
@@ -214,7 +220,7 @@ def evaluate(dataset: GraspDataset, request: EvalRequest) -> EvalResult:
     if request.batch_size < 1:
         raise UsageError(f"batch size must be >= 1, got {request.batch_size}")
     changes = inference_changes(request.min_grasp_height, request.test_flips, request.box_test_flips,
-                                request.test_rois)
+                                request.test_rois, request.grasp_roi)
     loaded = load_model(resolve_checkpoint(request.checkpoint), device=request.device, changes=changes)
     split_ids = dataset.split_ids(request.split) if request.split else None
     return evaluate_loaded(loaded, dataset, split_ids, request)
