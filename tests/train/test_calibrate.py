@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 import torch
 
 import roigd.train.calibrate as calibrate_module
@@ -51,10 +52,19 @@ def test_calibration_is_written_and_applied(tmp_path, tiny_vmrd, monkeypatch) ->
     torch.testing.assert_close(after["grasp_scores"], calibrate_scores(before["grasp_scores"], (a, b)))
 
 
-def test_calibration_with_test_flips_fits_the_scores_of_the_flipped_head(tmp_path, tiny_vmrd, monkeypatch,
-                                                                           capsys) -> None:
-    # with flips the grasp head's logits are averages over the views: the fit must see those scores, and the
-    # written checkpoint must run with the flips it was fitted for
+#: (calibrate_checkpoint's argument, its value, the config field it writes, the value written as the checkpoint
+#: stores it, the CLI option and value, the JSON key and value the CLI reports)
+INFERENCE_SETTINGS = [
+    ("test_flips", ("h", "v"), "grasp_test_flips", ["h", "v"], ["--test-flips", "h"], "test_flips", ["h"]),
+    ("grasp_roi", "box", "grasp_test_roi", "box", ["--grasp-roi", "box"], "grasp_roi", "box"),
+]
+
+
+@pytest.mark.parametrize("argument,value,field,stored,cli,key,reported", INFERENCE_SETTINGS)
+def test_calibration_fits_the_scores_of_the_head_as_it_will_run(tmp_path, tiny_vmrd, monkeypatch, capsys, argument,
+                                                                value, field, stored, cli, key, reported) -> None:
+    # with flips the grasp head's logits are averages over the views, on the refined box they come from another
+    # ROI: the fit must see those scores, and the written checkpoint must run with the setting it was fitted for
     source = _save(tmp_path / "roigd.pt", "roigd", 0, 3, box_score_thresh=0.0)
     rng = np.random.default_rng(1)
     scores = rng.uniform(0.1, 0.5, 400)
@@ -69,26 +79,25 @@ def test_calibration_with_test_flips_fits_the_scores_of_the_flipped_head(tmp_pat
     data = VMRDDataset(tiny_vmrd, split=None)
     ids = data.split_ids("test")
     plain = calibrate_checkpoint(source, data, ids, tmp_path / "plain.pt", progress=False)
-    flipped = calibrate_checkpoint(source, data, ids, tmp_path / "flips.pt", progress=False, test_flips=("h", "v"))
-    assert plain.test_flips == () and flipped.test_flips == ("h", "v")
+    changed = calibrate_checkpoint(source, data, ids, tmp_path / "changed.pt", progress=False, **{argument: value})
+    assert (plain.test_flips, plain.grasp_roi) == ((), "proposal") and getattr(changed, argument) == value
     fitted = runs[1][ids[0]].detections
     assert fitted and any(not np.array_equal(a.grasp_scores, b.grasp_scores)
                           for a, b in zip(fitted, runs[0][ids[0]].detections))
-    written = load_checkpoint(tmp_path / "flips.pt").model_config
-    assert written["grasp_test_flips"] == ["h", "v"]
-    assert load_checkpoint(tmp_path / "plain.pt").model_config["grasp_test_flips"] == []
-    raw = load_model(source, changes={"grasp_test_flips": ("h", "v")})
+    assert load_checkpoint(tmp_path / "changed.pt").model_config[field] == stored
+    assert load_checkpoint(tmp_path / "plain.pt").model_config[field] == load_checkpoint(source).model_config[field]
+    raw = load_model(source, changes={field: value})
     image = GraspTorchDataset(data.subset(ids[:1]), raw.label_map, raw.config.input_mode, with_targets=False)[0][0]
     with torch.no_grad():
         before = raw.model([image])[0]
-        after = load_model(tmp_path / "flips.pt").model([image])[0]
+        after = load_model(tmp_path / "changed.pt").model([image])[0]
     assert np.allclose(before["grasp_scores"][0].numpy(), fitted[0].grasp_scores, atol=1e-5)
     torch.testing.assert_close(after["grasp_scores"], calibrate_scores(before["grasp_scores"],
-                                                                       flipped.calibration))
+                                                                       changed.calibration))
     assert main(["calibrate", "--checkpoint", str(source), "--data", str(tiny_vmrd), "--format", "vmrd",
-                 "--split", "test", "--test-flips", "h", str(tmp_path / "cli.pt"), "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["test_flips"] == ["h"]
-    assert load_checkpoint(tmp_path / "cli.pt").model_config["grasp_test_flips"] == ["h"]
+                 "--split", "test", *cli, str(tmp_path / "cli.pt"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)[key] == reported
+    assert load_checkpoint(tmp_path / "cli.pt").model_config[field] == reported
 
 
 def test_only_roigd_and_enough_grasps(tmp_path, tiny_vmrd, capsys) -> None:

@@ -100,6 +100,10 @@ def test_a_cascade_with_the_reach_check_is_calibrated_with_it(tmp_path, tiny_vmr
                  "--min-grasp-height", "0.006", str(tmp_path / "no.pt")]) == 2
     assert "--min-grasp-height is for a cascade" in capsys.readouterr().err
     assert not (tmp_path / "no.pt").exists()
+    assert main(["calibrate", "--checkpoint", str(source), "--data", str(tiny_vmrd), "--format", "vmrd",
+                 "--grasp-roi", "box", str(tmp_path / "no.pt")]) == 2
+    assert "--grasp-roi is for ROI-GD" in capsys.readouterr().err
+    assert not (tmp_path / "no.pt").exists()
 
 
 def test_single_object_data_is_refused(tmp_path, shared_data) -> None:

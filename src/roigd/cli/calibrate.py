@@ -11,7 +11,7 @@ from roigd.cli.args import add_checkpoint_arg, add_data_args, parse_test_flips
 from roigd.cli.output import emit_json, format_table
 from roigd.data.registry import open_dataset
 from roigd.errors import UsageError
-from roigd.model.config import CASCADE_GRASP_RULES
+from roigd.model.config import CASCADE_GRASP_RULES, GRASP_TEST_ROIS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -40,6 +40,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="fit with the test-time flips on (none, mirrors, all or a comma list, as in roigd "
                              "eval): ROI-GD's grasp scores, or the cascade's threshold on FCGN's scores, averaged "
                              "over the views; and write them into the checkpoint; default: the checkpoint's")
+    parser.add_argument("--grasp-roi", choices=GRASP_TEST_ROIS,
+                        help="ROI-GD only: fit with the grasp head on this ROI of each object (proposal, the "
+                             "paper's, or box, the refined box; as in roigd eval) and write it into the "
+                             "checkpoint; default: the checkpoint's")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     parser.set_defaults(func=run)
 
@@ -56,18 +60,21 @@ def run(args: argparse.Namespace) -> int:
     split_ids = None if args.split == "all" else dataset.split_ids(args.split)
     checkpoint = load_checkpoint(args.checkpoint)
     if checkpoint.model_kind == "cascade":
+        if args.grasp_roi is not None:
+            raise UsageError(f"--grasp-roi is for ROI-GD; {args.checkpoint} is a cascade")
         return _run_cascade(args, dataset, split_ids, checkpoint)
     for option, value in (("--grasp-rule", args.grasp_rule), ("--min-grasp-height", args.min_grasp_height)):
         if value is not None:
             raise UsageError(f"{option} is for a cascade; {args.checkpoint} is a {checkpoint.model_kind} model")
     result = calibrate_checkpoint(args.checkpoint, dataset, split_ids, args.out, progress=not args.json,
-                                  checkpoint=checkpoint, test_flips=args.test_flips)
+                                  checkpoint=checkpoint, test_flips=args.test_flips, grasp_roi=args.grasp_roi)
     if args.json:
         emit_json({"kind": "roigd", **asdict(result), "calibration": list(result.calibration),
-                   "test_flips": list(result.test_flips), "out": str(args.out)})
+                   "test_flips": list(result.test_flips), "grasp_roi": result.grasp_roi, "out": str(args.out)})
         return 0
     a, b = result.calibration
     flips = f" with test-time flips {','.join(result.test_flips)}" if result.test_flips else ""
+    flips += f", the grasp head on the {result.grasp_roi}" if result.grasp_roi != "proposal" else ""
     print(f"{args.out}: grasp score = sigmoid({a:.3f} logit(p) + {b:.3f}), fitted on {result.grasps} grasps "
           f"of {result.objects} found objects{flips}")
     headers = ["score", "grasps", "mean score", "share right"]

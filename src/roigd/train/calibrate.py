@@ -23,7 +23,8 @@ from roigd.train.evaluate import EvalRequest, evaluate_loaded
 class CalibrationResult:
     """calibration: (a, b); grasps, objects: how many were judged; before / after: reliability
     tables; best_above_half_before / _after: share of found objects whose best grasp scores > 0.5;
-    best_right: share whose best grasp is right."""
+    best_right: share whose best grasp is right; test_flips, grasp_roi: the grasp head's
+    test-time flips and ROI the fit ran with (written into the checkpoint)."""
 
     calibration: tuple[float, float]
     grasps: int
@@ -34,19 +35,22 @@ class CalibrationResult:
     best_above_half_after: float
     best_right: float
     test_flips: tuple[str, ...] = ()
+    grasp_roi: str = "proposal"
 
 
 def calibrate_checkpoint(source: str | Path, dataset: GraspDataset, split_ids: Sequence[str] | None,
                          target: str | Path, progress: bool = True,
                          checkpoint: Checkpoint | None = None,
-                         test_flips: tuple[str, ...] | None = None) -> CalibrationResult:
+                         test_flips: tuple[str, ...] | None = None,
+                         grasp_roi: str | None = None) -> CalibrationResult:
     """Run the ROI-GD checkpoint ``source`` uncalibrated on ``split_ids``, fit, write ``target``.
 
     ``checkpoint``: ``source`` already loaded (read from ``source`` when None).
     ``test_flips``: fit the scores the grasp head gives with these test-time
     flips (``grasp_test_flips``, :mod:`roigd.model.test_flips`: its logits
     are then averages over the views, which moves the scores), and write them
-    into ``target``; None: the checkpoint's setting.
+    into ``target``; None: the checkpoint's setting. ``grasp_roi``: likewise
+    the ROI the grasp head sees (``grasp_test_roi``: ``proposal`` or ``box``).
 
     ``target`` is ``source`` with ``grasp_score_calibration`` set (weights,
     training state and everything else unchanged). UsageError for a model
@@ -59,6 +63,8 @@ def calibrate_checkpoint(source: str | Path, dataset: GraspDataset, split_ids: S
     raw = ModelConfig.from_dict(checkpoint.model_config).replace(grasp_score_calibration=None)
     if test_flips is not None:
         raw = raw.replace(grasp_test_flips=tuple(test_flips))
+    if grasp_roi is not None:
+        raw = raw.replace(grasp_test_roi=grasp_roi)
     loaded = model_from_checkpoint(replace(checkpoint, model_config=raw.to_dict()), source=source)
     result = evaluate_loaded(loaded, dataset, split_ids, EvalRequest(progress=progress))
     ids = list(dataset.ids if split_ids is None else split_ids)
@@ -73,4 +79,5 @@ def calibrate_checkpoint(source: str | Path, dataset: GraspDataset, split_ids: S
                              after=reliability(calibrated, outcomes.right),
                              best_above_half_before=float(np.mean(outcomes.scores[best] > 0.5)),
                              best_above_half_after=float(np.mean(calibrated[best] > 0.5)),
-                             best_right=float(np.mean(outcomes.right[best])), test_flips=raw.grasp_test_flips)
+                             best_right=float(np.mean(outcomes.right[best])), test_flips=raw.grasp_test_flips,
+                             grasp_roi=raw.grasp_test_roi)
