@@ -178,7 +178,9 @@ def test_made_by_line_says_what_wrote_the_file() -> None:
     record = {"command": "roigd eval", "model": "roigd", "step": 30, "checkpoint": "run/best.pt", "checks": checks}
     assert made_by_line(record) == ("made by: roigd eval, roigd model at step 30 from run/best.pt; grasp checks: "
                                     "reach check 0.006 m, finger-room check off, test-time flips h,t, "
-                                    "object flips off, ROI votes off")
+                                    "object flips off, ROI votes off, grasp ROI proposal")  # an older file's
+    newer = {**record, "checks": {**checks, "test_rois": 2, "grasp_roi": "box"}}
+    assert made_by_line(newer).endswith("object flips off, ROI votes 2 ROIs, grasp ROI box")
     assert made_by_line(None) == "made by: not recorded in the file"
     assert made_by_line({"tool": "theirs"}) == 'made by: {"tool": "theirs"}'
     assert made_by_line({**record, "checks": {"x": 1}}).endswith('grasp checks: {"x": 1}')
