@@ -124,13 +124,7 @@ def test_eval_with_roi_votes_reorders_grasps_and_keeps_objects(trained_run, tiny
     assert three["checks"]["test_rois"] == 3 and one["checks"]["test_rois"] == 1
     assert any(not np.array_equal(a.grasp_scores, b.grasp_scores) for image in plain
                for a, b in zip(plain[image].detections, voted[image].detections))
-    with pytest.raises(SystemExit) as refused:
-        main(["eval", "--data", str(tiny_vmrd), "--format", "vmrd", "--test-rois", "0"])
-    assert refused.value.code == 2 and "--test-rois" in capsys.readouterr().err
-    fcgn = _save(tmp_path / "fcgn.pt", "fcgn", 0, 1)
-    assert main(["eval", "--checkpoint", str(fcgn), "--data", str(tiny_vmrd), "--format", "vmrd",
-                 "--test-rois", "2"]) == 2
-    assert "ROI votes (--test-rois) are for ROI-GD's grasp head; this is a fcgn model" in capsys.readouterr().err
+    _refused_bad_and_for_fcgn("--test-rois", "0", "2", "ROI votes (--test-rois) are", tiny_vmrd, tmp_path, capsys)
 
 
 def test_eval_with_the_grasp_head_on_the_refined_box(trained_run, tiny_vmrd, tmp_path, capsys):
@@ -139,14 +133,19 @@ def test_eval_with_the_grasp_head_on_the_refined_box(trained_run, tiny_vmrd, tmp
     assert proposal["checks"]["grasp_roi"] == "proposal" and box["checks"]["grasp_roi"] == "box"
     assert any(not np.array_equal(a.grasps, b.grasps) for image in plain
                for a, b in zip(plain[image].detections, boxed[image].detections))
+    _refused_bad_and_for_fcgn("--grasp-roi", "image", "box", "the refined box (--grasp-roi box) is", tiny_vmrd,
+                              tmp_path, capsys)
+
+
+def _refused_bad_and_for_fcgn(option: str, bad: str, good: str, what: str, data, tmp_path, capsys) -> None:
+    """``roigd eval`` refuses ``option bad`` (exit 2, naming the option) and ``option good`` on an FCGN checkpoint
+    (exit 2: ``what`` for ROI-GD's grasp head only)."""
     with pytest.raises(SystemExit) as refused:
-        main(["eval", "--data", str(tiny_vmrd), "--format", "vmrd", "--grasp-roi", "image"])
-    assert refused.value.code == 2 and "--grasp-roi" in capsys.readouterr().err
+        main(["eval", "--data", str(data), "--format", "vmrd", option, bad])
+    assert refused.value.code == 2 and option in capsys.readouterr().err
     fcgn = _save(tmp_path / "fcgn.pt", "fcgn", 0, 1)
-    assert main(["eval", "--checkpoint", str(fcgn), "--data", str(tiny_vmrd), "--format", "vmrd",
-                 "--grasp-roi", "box"]) == 2
-    assert "the refined box (--grasp-roi box) is for ROI-GD's grasp head; this is a fcgn model" in \
-        capsys.readouterr().err
+    assert main(["eval", "--checkpoint", str(fcgn), "--data", str(data), "--format", "vmrd", option, good]) == 2
+    assert f"{what} for ROI-GD's grasp head; this is a fcgn model" in capsys.readouterr().err
 
 
 def test_test_flips_names() -> None:
