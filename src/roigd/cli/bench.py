@@ -122,11 +122,11 @@ def _time_detector(args: argparse.Namespace, settings) -> dict:
     else:
         image = settings.random_image()
     timing = time_detector(detector, image, runs=settings.runs, warmup=settings.warmup, threads=settings.threads)
-    flips = {"test_flips": list(detector.loaded.config.grasp_test_flips),
+    inference = {"test_flips": list(detector.loaded.config.grasp_test_flips),
              "box_test_flips": list(detector.loaded.config.box_test_flips),
              "test_rois": detector.loaded.config.grasp_test_rois,
              "grasp_roi": detector.loaded.config.grasp_test_roi}
-    return {"checkpoint": str(checkpoint), "image": str(args.image) if args.image else "random", **flips, **timing}
+    return {"checkpoint": str(checkpoint), "image": str(args.image) if args.image else "random", **inference, **timing}
 
 
 def _detector_report(detector: dict) -> str:

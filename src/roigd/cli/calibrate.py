@@ -70,13 +70,13 @@ def run(args: argparse.Namespace) -> int:
                                   checkpoint=checkpoint, test_flips=args.test_flips, grasp_roi=args.grasp_roi)
     if args.json:
         emit_json({"kind": "roigd", **asdict(result), "calibration": list(result.calibration),
-                   "test_flips": list(result.test_flips), "grasp_roi": result.grasp_roi, "out": str(args.out)})
+                   "test_flips": list(result.test_flips), "out": str(args.out)})
         return 0
     a, b = result.calibration
-    flips = f" with test-time flips {','.join(result.test_flips)}" if result.test_flips else ""
-    flips += f", the grasp head on the {result.grasp_roi}" if result.grasp_roi != "proposal" else ""
+    settings = f" with test-time flips {','.join(result.test_flips)}" if result.test_flips else ""
+    settings += f", the grasp head on the {result.grasp_roi}" if result.grasp_roi != "proposal" else ""
     print(f"{args.out}: grasp score = sigmoid({a:.3f} logit(p) + {b:.3f}), fitted on {result.grasps} grasps "
-          f"of {result.objects} found objects{flips}")
+          f"of {result.objects} found objects{settings}")
     headers = ["score", "grasps", "mean score", "share right"]
     print("\nbefore\n" + format_table(headers, _rows(result.before)))
     print("\nafter\n" + format_table(headers, _rows(result.after)))

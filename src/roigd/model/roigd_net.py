@@ -178,9 +178,8 @@ class ROIGD(GeneralizedRCNN):
         of all ``proposals``.
         """
         counts = [d.boxes.shape[0] for d in detections]
-        per_image, pooled = self._grasp_rois(features, pooled, proposals, detections, image_sizes)
-        rois = torch.cat(per_image)
-        class_logits, deltas = self._head_over_views(self.grasp_head, pooled, per_image,
+        rois, pooled = self._grasp_rois(features, pooled, proposals, detections, image_sizes)
+        class_logits, deltas = self._head_over_views(self.grasp_head, pooled, list(rois.split(counts)),
                                                      image_sizes, views, self.config.grasp_test_flips)
         anchors = self.coder.anchors(rois, self.grid)
         if self.config.grasp_test_rois > 1:
@@ -192,8 +191,8 @@ class ROIGD(GeneralizedRCNN):
                 for d, g, s in zip(detections, top.grasps.split(counts), scores.split(counts))]
 
     def _grasp_rois(self, features: dict[str, Tensor], pooled: Tensor, proposals: list[Tensor],
-                    detections: list[Detections], image_sizes: list[tuple[int, int]]) -> tuple[list[Tensor], Tensor]:
-        """The ROIs the grasp head sees (per image (n_i, 4) px of the input) and their RoIAlign (N, C4, S, S).
+                    detections: list[Detections], image_sizes: list[tuple[int, int]]) -> tuple[Tensor, Tensor]:
+        """The ROIs the grasp head sees (N, 4) px of the input, image by image, and their RoIAlign (N, C4, S, S).
 
         ``grasp_test_roi``: each detection's proposal (the paper; its pooling
         is taken from ``pooled``, the object head's) or its refined box
@@ -201,11 +200,10 @@ class ROIGD(GeneralizedRCNN):
         """
         if self.config.grasp_test_roi == "box":
             boxes = [d.boxes for d in detections]
-            return boxes, self.roi_heads.box_roi_pool(features, boxes, image_sizes)
+            return torch.cat(boxes), self.roi_heads.box_roi_pool(features, boxes, image_sizes)
         offsets = torch.tensor([0] + [p.shape[0] for p in proposals[:-1]], device=pooled.device).cumsum(0)
         index = torch.cat([d.roi_index + offset for d, offset in zip(detections, offsets)])
-        rois = torch.cat(proposals)[index]
-        return list(rois.split([d.boxes.shape[0] for d in detections])), pooled[index]
+        return torch.cat(proposals)[index], pooled[index]
 
     def _roi_votes(self, features: dict[str, Tensor], views: MirrorViews, proposals: list[Tensor],
                    detections: list[Detections], image_sizes: list[tuple[int, int]], anchors: Tensor,
