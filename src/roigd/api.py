@@ -43,7 +43,8 @@ from roigd.data.torch_dataset import AGNOSTIC_NAME, LabelMap, compose_input
 from roigd.errors import DataError, UsageError
 from roigd.evaluation.predictions import Detection, ImagePredictions, joint_pick
 from roigd.model.fold import fold_frozen_batch_norm
-from roigd.train.checkpoint import LoadedModel, inference_changes, load_model
+from roigd.model.inference_options import InferenceOptions
+from roigd.train.checkpoint import LoadedModel, load_model
 from roigd.train.evaluate import resolve_checkpoint, to_image_predictions
 
 GRASP_SCORE_THRESHOLD = 0.5
@@ -310,8 +311,9 @@ class Detector:
             ``"box"`` (the detection's refined box; ROI-GD); None: the
             checkpoint's setting (``"proposal"``).
         """
-        changes = inference_changes(min_grasp_height, test_flips, box_test_flips, test_rois, grasp_roi)
-        loaded = load_model(resolve_checkpoint(path), device=device, changes=changes)
+        options = InferenceOptions(min_grasp_height=min_grasp_height, test_flips=test_flips,
+                                   box_test_flips=box_test_flips, test_rois=test_rois, grasp_roi=grasp_roi)
+        loaded = load_model(resolve_checkpoint(path), device=device, changes=options.changes())
         if fold_batch_norm:
             fold_frozen_batch_norm(loaded.model)
         return cls(loaded, device=device)

@@ -7,11 +7,13 @@ Imports no torch (parsers are built before any command runs).
 from __future__ import annotations
 
 import argparse
+from dataclasses import fields
 from pathlib import Path
 
 from roigd.data.registry import FORMATS
 from roigd.evaluation.metrics import RANKINGS
 from roigd.model.config import GRASP_TEST_ROIS, TEST_FLIPS, TEST_MIRRORS, valid_flips
+from roigd.model.inference_options import InferenceOptions
 from roigd.robot.defaults import DEFAULT_MAX_BLOCKAGE, DEFAULT_OPENING_MARGIN
 
 DEFAULT_CHECKPOINT_HELP = "checkpoint file (default: the shipped default model)"
@@ -79,6 +81,12 @@ def add_grasp_roi_args(parser: argparse.ArgumentParser, note: str = "") -> None:
                              "class scores averaged over M ROIs of it (its own ROI, the other of its proposal and "
                              "its refined box, then the proposals overlapping that box), each at the same place; "
                              "1: the paper's one ROI; default: the checkpoint's setting (1)")
+
+
+def inference_options(args: argparse.Namespace) -> InferenceOptions:
+    """The settings of inference a command was given (``--min-grasp-height``, :func:`add_test_flips_arg`,
+    :func:`add_grasp_roi_args`); those it does not take, or was not given, stay None (the checkpoint's)."""
+    return InferenceOptions(**{option.name: getattr(args, option.name, None) for option in fields(InferenceOptions)})
 
 
 def _at_least_one(text: str) -> int:

@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tqdm import tqdm
 
-from roigd.cli.args import add_grasp_roi_args, add_test_flips_arg
+from roigd.cli.args import add_grasp_roi_args, add_test_flips_arg, inference_options
 from roigd.cli.output import emit_json, format_table, roi_votes_text
 from roigd.errors import UsageError
 from roigd.model.config import BACKBONES, NORM_LAYERS, OBJECT_HEADS
+from roigd.model.inference_options import InferenceOptions
 from roigd.train.presets import PRESETS, get_preset
 
 if TYPE_CHECKING:
@@ -112,9 +114,7 @@ def _time_detector(args: argparse.Namespace, settings) -> dict:
     from roigd.train.evaluate import resolve_checkpoint
 
     checkpoint = resolve_checkpoint(args.checkpoint)
-    detector = Detector.load(checkpoint, fold_batch_norm=settings.fold_batch_norm, test_flips=args.test_flips,
-                             box_test_flips=args.box_test_flips, test_rois=args.test_rois,
-                             grasp_roi=args.grasp_roi)
+    detector = Detector.load(checkpoint, fold_batch_norm=settings.fold_batch_norm, **asdict(inference_options(args)))
     if args.image is not None:
         from roigd.data.io import read_rgb
 
@@ -122,10 +122,7 @@ def _time_detector(args: argparse.Namespace, settings) -> dict:
     else:
         image = settings.random_image()
     timing = time_detector(detector, image, runs=settings.runs, warmup=settings.warmup, threads=settings.threads)
-    inference = {"test_flips": list(detector.loaded.config.grasp_test_flips),
-             "box_test_flips": list(detector.loaded.config.box_test_flips),
-             "test_rois": detector.loaded.config.grasp_test_rois,
-             "grasp_roi": detector.loaded.config.grasp_test_roi}
+    inference = InferenceOptions.in_use(detector.loaded.config).to_dict()
     return {"checkpoint": str(checkpoint), "image": str(args.image) if args.image else "random", **inference, **timing}
 
 

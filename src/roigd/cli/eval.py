@@ -13,6 +13,7 @@ from roigd.cli.args import (
     add_rank_arg,
     add_reach_arg,
     add_test_flips_arg,
+    inference_options,
 )
 from roigd.cli.output import emit_json
 from roigd.cli.score import checks_line, format_result
@@ -50,10 +51,9 @@ def run(args: argparse.Namespace) -> int:
     dataset = open_dataset(args.data, args.format, split=None)
     split = args.split or DEFAULT_EVAL_SPLIT.get(args.format, "all")
     request = EvalRequest(checkpoint=args.checkpoint, split=split, predictions_path=args.predictions,
-                          batch_size=args.batch_size, device=args.device, min_grasp_height=args.min_grasp_height,
-                          rank=args.rank, max_blockage=args.max_blockage, opening_margin=args.opening_margin,
-                          test_flips=args.test_flips, box_test_flips=args.box_test_flips,
-                          test_rois=args.test_rois, grasp_roi=args.grasp_roi)
+                          batch_size=args.batch_size, device=args.device, rank=args.rank,
+                          max_blockage=args.max_blockage, opening_margin=args.opening_margin,
+                          inference=inference_options(args))
     result = evaluate(dataset, request)
     if args.json:
         emit_json({**result.score.to_dict(), "checks": result.checks})

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Iterable
+from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -43,6 +44,7 @@ from roigd.cli.args import (
     add_grasp_roi_args,
     add_reach_arg,
     add_test_flips_arg,
+    inference_options,
 )
 from roigd.cli.output import emit_json, format_table
 from roigd.errors import UsageError
@@ -114,10 +116,8 @@ def run(args: argparse.Namespace) -> int:
     intrinsics = load_intrinsics(args.intrinsics) if args.intrinsics is not None else None
     cam_to_world = load_extrinsics(args.extrinsics) if args.extrinsics is not None else None
     room = asked_finger_room(args.max_blockage, args.opening_margin)
-    detector = Detector.load(args.checkpoint, device=args.device, min_grasp_height=args.min_grasp_height,
-                             fold_batch_norm=args.fold_bn, test_flips=args.test_flips,
-                             box_test_flips=args.box_test_flips, test_rois=args.test_rois,
-                             grasp_roi=args.grasp_roi)
+    detector = Detector.load(args.checkpoint, device=args.device, fold_batch_norm=args.fold_bn,
+                             **asdict(inference_options(args)))
     if args.target not in (None, ANY_TARGET):  # before any image is read: grasp_for would say so on the first
         check_class_name(args.target, detector.class_names, "--target")
     if args.target == ANY_TARGET and ANY_TARGET in detector.class_names:

@@ -15,6 +15,7 @@ from roigd.data.base import GraspDataset
 from roigd.errors import UsageError
 from roigd.evaluation.calibration import ReliabilityRow, apply_platt, fit_platt, grasp_outcomes, reliability
 from roigd.model.config import ModelConfig
+from roigd.model.inference_options import InferenceOptions
 from roigd.train.checkpoint import Checkpoint, load_checkpoint, model_from_checkpoint, save_checkpoint
 from roigd.train.evaluate import EvalRequest, evaluate_loaded
 
@@ -61,10 +62,7 @@ def calibrate_checkpoint(source: str | Path, dataset: GraspDataset, split_ids: S
         raise UsageError(f"{source}: calibrate fits ROI-GD's grasp scores or the cascade's grasp threshold; "
                          f"this is a {checkpoint.model_kind} model")
     raw = ModelConfig.from_dict(checkpoint.model_config).replace(grasp_score_calibration=None)
-    if test_flips is not None:
-        raw = raw.replace(grasp_test_flips=tuple(test_flips))
-    if grasp_roi is not None:
-        raw = raw.replace(grasp_test_roi=grasp_roi)
+    raw = InferenceOptions(test_flips=test_flips, grasp_roi=grasp_roi).applied_to(raw)
     loaded = model_from_checkpoint(replace(checkpoint, model_config=raw.to_dict()), source=source)
     result = evaluate_loaded(loaded, dataset, split_ids, EvalRequest(progress=progress))
     ids = list(dataset.ids if split_ids is None else split_ids)

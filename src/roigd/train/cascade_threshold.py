@@ -31,11 +31,11 @@ from roigd.evaluation.predictions import ImagePredictions
 from roigd.evaluation.scoring import score
 from roigd.model.cascade import attach_closest_grasps
 from roigd.model.config import ModelConfig
+from roigd.model.inference_options import InferenceOptions
 from roigd.model.reach import keep_reachable, reachable_mask
 from roigd.train.checkpoint import (
     Checkpoint,
     LoadedModel,
-    inference_changes,
     load_checkpoint,
     model_from_checkpoint,
     save_checkpoint,
@@ -132,7 +132,8 @@ def choose_cascade_threshold(source: str | Path, dataset: GraspDataset, split_id
     if not grid or grid[0] < 0.0 or grid[-1] >= 1.0:
         raise UsageError(f"thresholds must lie in [0, 1), got {grid}")
     loaded = model_from_checkpoint(checkpoint, source=source,
-                                   changes=inference_changes(min_grasp_height, test_flips))
+                                   changes=InferenceOptions(min_grasp_height=min_grasp_height,
+                                                          test_flips=test_flips).changes())
     config = loaded.config if rule is None else loaded.config.replace(cascade_grasp_rule=rule)
     part = dataset if split_ids is None else dataset.subset(split_ids)
     torch_set = GraspTorchDataset(part, loaded.label_map, loaded.config.input_mode, with_targets=False,

@@ -165,32 +165,6 @@ def model_from_checkpoint(checkpoint: Checkpoint, source: str | Path | None = No
                        step=checkpoint.step, source=None if source is None else str(source))
 
 
-def inference_changes(min_grasp_height: float | None = None, test_flips: tuple[str, ...] | None = None,
-                      box_test_flips: tuple[str, ...] | None = None,
-                      test_rois: int | None = None, grasp_roi: str | None = None) -> dict[str, Any] | None:
-    """The ``changes`` of :func:`model_from_checkpoint` for settings of inference (None: keep the checkpoint's).
-
-    min_grasp_height: metres, the reach check (``grasp_min_height``);
-    test_flips, box_test_flips: the grasp head's and the object head's test-time
-    flips (``grasp_test_flips``, ``box_test_flips``; ``()`` off); test_rois:
-    ROIs per detection whose votes rank its grasps (``grasp_test_rois``; 1 off);
-    grasp_roi: the ROI ROI-GD's grasp head sees, ``proposal`` or ``box``
-    (``grasp_test_roi``).
-    """
-    changes: dict[str, Any] = {}
-    if min_grasp_height is not None:
-        changes["grasp_min_height"] = min_grasp_height
-    if test_flips is not None:
-        changes["grasp_test_flips"] = tuple(test_flips)
-    if box_test_flips is not None:
-        changes["box_test_flips"] = tuple(box_test_flips)
-    if test_rois is not None:
-        changes["grasp_test_rois"] = int(test_rois)
-    if grasp_roi is not None:
-        changes["grasp_test_roi"] = grasp_roi
-    return changes or None
-
-
 def load_model(path: str | Path, device: str | torch.device = "cpu", changes: dict | None = None) -> LoadedModel:
     """:func:`load_checkpoint` then :func:`model_from_checkpoint` (``changes``: see there)."""
     return model_from_checkpoint(load_checkpoint(path), source=path, device=device, changes=changes)

@@ -26,8 +26,9 @@ from roigd.errors import UsageError
 from roigd.evaluation.predictions import Detection, ImagePredictions, write_predictions
 from roigd.evaluation.scoring import ScoreResult, score
 from roigd.model.config import ModelConfig
+from roigd.model.inference_options import InferenceOptions
 from roigd.robot.finger_room import FingerRoom, RoomCheck, asked_finger_room
-from roigd.train.checkpoint import LoadedModel, inference_changes, load_model
+from roigd.train.checkpoint import LoadedModel, load_model
 
 DEFAULT_CHECKPOINT = Path(roigd.__file__).resolve().parent / "weights" / "default.pt"
 """Where the shipped default model lives (used when no checkpoint is given)."""
@@ -125,24 +126,15 @@ class EvalRequest:
     split: the split to run on (None: the whole data set).
     predictions_path: where to write the predictions file (None: nowhere).
     batch_size: images per forward pass. device: ``cpu`` or ``cuda``.
-    min_grasp_height: metres, the reach check at inference (the model's
-        ``grasp_min_height``, :mod:`roigd.model.reach`; needs depth images);
-        None: the checkpoint's setting (off unless it says otherwise).
     rank: how mAP with grasp ranks the detections
         (:data:`roigd.evaluation.metrics.RANKINGS`).
     max_blockage, opening_margin: metres, the finger-room check on the grasps
         (:mod:`roigd.robot.finger_room`; needs the scenes' depth and cameras);
         ``max_blockage`` None: off (``opening_margin`` None: the robot's default).
-    test_flips: the grasp head's test-time flips (the model's
-        ``grasp_test_flips``, :mod:`roigd.model.test_flips`; ``()`` off); None:
-        the checkpoint's setting (off unless it says otherwise); box_test_flips
-        likewise for the object head (``box_test_flips``).
-    test_rois: ROIs per detection whose class scores rank ROI-GD's grasps
-        (the model's ``grasp_test_rois``, :mod:`roigd.model.roi_votes`; 1 off);
-        None: the checkpoint's setting (off unless it says otherwise).
-    grasp_roi: the ROI ROI-GD's grasp head sees (the model's
-        ``grasp_test_roi``: ``proposal``, the paper, or ``box``, the refined
-        box); None: the checkpoint's setting.
+    inference: the reach check and the other settings of inference to run
+        the model with instead of its checkpoint's (test-time flips, ROI
+        votes, the grasp head's ROI; :mod:`roigd.model.inference_options`);
+        each None there: the checkpoint's setting.
     """
 
     checkpoint: str | Path | None = None
@@ -151,14 +143,10 @@ class EvalRequest:
     batch_size: int = 1
     device: str = "cpu"
     progress: bool = True
-    min_grasp_height: float | None = None
     rank: str = "object"
     max_blockage: float | None = None
     opening_margin: float | None = None
-    test_flips: tuple[str, ...] | None = None
-    box_test_flips: tuple[str, ...] | None = None
-    test_rois: int | None = None
-    grasp_roi: str | None = None
+    inference: InferenceOptions = InferenceOptions()
 
     def finger_room(self) -> FingerRoom | None:
         """The finger-room check asked for, or None (UsageError for a margin without the check)."""
@@ -200,13 +188,10 @@ def evaluate_loaded(loaded: LoadedModel, dataset: GraspDataset, split_ids: Seque
 
 def grasp_checks(config: ModelConfig, room: FingerRoom | None) -> dict[str, float | list[str] | None]:
     """The inference settings a model's grasps went through (:attr:`EvalResult.checks`)."""
-    return {"min_grasp_height": config.grasp_min_height,
+    in_use = InferenceOptions.in_use(config).to_dict()
+    return {"min_grasp_height": in_use.pop("min_grasp_height"),
             "max_blockage": None if room is None else room.max_blockage,
-            "opening_margin": None if room is None else room.opening_margin,
-            "test_flips": list(config.grasp_test_flips),
-            "box_test_flips": list(config.box_test_flips),
-            "test_rois": config.grasp_test_rois,
-            "grasp_roi": config.grasp_test_roi}
+            "opening_margin": None if room is None else room.opening_margin, **in_use}
 
 
 def made_by(command: str, loaded: LoadedModel, checks: dict[str, float | list[str] | None]) -> dict[str, Any]:
@@ -219,8 +204,7 @@ def evaluate(dataset: GraspDataset, request: EvalRequest) -> EvalResult:
     """Load the requested checkpoint and evaluate it on ``request.split`` of ``dataset``."""
     if request.batch_size < 1:
         raise UsageError(f"batch size must be >= 1, got {request.batch_size}")
-    changes = inference_changes(request.min_grasp_height, request.test_flips, request.box_test_flips,
-                                request.test_rois, request.grasp_roi)
-    loaded = load_model(resolve_checkpoint(request.checkpoint), device=request.device, changes=changes)
+    loaded = load_model(resolve_checkpoint(request.checkpoint), device=request.device,
+                        changes=request.inference.changes())
     split_ids = dataset.split_ids(request.split) if request.split else None
     return evaluate_loaded(loaded, dataset, split_ids, request)
