@@ -162,21 +162,26 @@ def test_data_loading_workers_do_not_change_the_result(tiny_train, tmp_path):
     _assert_same_weights(_weights(tmp_path / "main" / "latest.pt"), _weights(tmp_path / "worker" / "latest.pt"))
 
 
-@pytest.mark.parametrize("kind", ["roigd", "fcgn"])
-def test_train_only_the_grasp_head_leaves_the_rest_as_it_started(tiny_train, tmp_path, kind):
-    spec = _spec(tiny_train, kind=kind, val_every=0, steps=2, train_only="grasp-head")
+@pytest.mark.parametrize(("kind", "part", "learners"), [
+    ("roigd", "grasp-head", ("grasp_head.",)), ("fcgn", "grasp-head", ("grasp_head.",)),
+    ("roigd", "detector", ("rpn.", "roi_heads.")), ("faster-rcnn", "detector", ("rpn.", "roi_heads."))])
+def test_train_only_a_part_leaves_the_rest_as_it_started(tiny_train, tmp_path, kind, part, learners):
+    spec = _spec(tiny_train, kind=kind, val_every=0, steps=2, train_only=part)
     train(spec, tiny_train, None, tmp_path / "run", QUIET)
     torch.manual_seed(spec.train_config.seed)
     start = build_model(kind, spec.label_map.num_classes, spec.model_config).state_dict()
     after = _weights(tmp_path / "run" / "latest.pt")
     moved = {key for key in start if not torch.equal(start[key], after[key])}
-    assert moved and all(key.startswith("grasp_head.") for key in moved)
+    assert moved and all(key.startswith(learners) for key in moved)
+    assert all(any(key.startswith(prefix) for key in moved) for prefix in learners)  # each learning part moved
 
 
-def test_train_only_needs_a_network_with_a_grasp_head(tiny_train, tmp_path):
-    for kind in ("faster-rcnn", "cascade"):
-        with pytest.raises(UsageError, match="grasp-head"):
-            train(_spec(tiny_train, kind=kind, val_every=0, train_only="grasp-head"), tiny_train, None,
+@pytest.mark.parametrize(("part", "kinds"), [("grasp-head", ("faster-rcnn", "cascade")),
+                                             ("detector", ("fcgn", "cascade"))])
+def test_train_only_needs_a_network_with_that_part(tiny_train, tmp_path, part, kinds):
+    for kind in kinds:
+        with pytest.raises(UsageError, match=f"--train-only {part} needs"):
+            train(_spec(tiny_train, kind=kind, val_every=0, train_only=part), tiny_train, None,
                   tmp_path / "run", QUIET)
         assert not (tmp_path / "run").exists()  # refused before the run folder is written
     with pytest.raises(UsageError, match="train_only"):

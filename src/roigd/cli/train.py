@@ -86,8 +86,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="width of the grasp head's residual blocks (synth: 128); with --init a new width "
                              "gives a new grasp head (weights from --seed) on the checkpoint's other layers")
     parser.add_argument("--train-only", choices=TRAIN_ONLY,
-                        help="train only this part (grasp-head: ROI-GD's or FCGN's grasp head; the rest keeps "
-                             "its weights, e.g. when fine-tuning with --init)")
+                        help="train only this part (grasp-head: ROI-GD's or FCGN's grasp head; detector: the RPN "
+                             "and object head of ROI-GD or Faster R-CNN, the backbone frozen, so ROI-GD's grasps on "
+                             "any ROI stay the same); the rest keeps its weights, e.g. when fine-tuning with --init")
     parser.add_argument("--grasp-rank-weight", type=float,
                         help="weight of the grasp ranking loss (default 0: off, as in the paper)")
     parser.add_argument("--grasp-distill-weight", type=float, metavar="W",

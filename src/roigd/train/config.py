@@ -14,7 +14,7 @@ from roigd.data.transforms import AugmentConfig
 from roigd.errors import UsageError
 
 LR_SCHEDULES = ("constant", "step", "cosine", "inverse")
-TRAIN_ONLY = ("grasp-head",)
+TRAIN_ONLY = ("grasp-head", "detector")
 
 
 @dataclass(frozen=True)
@@ -44,9 +44,12 @@ class TrainConfig:
     seed: fixes initial weights, data order, augmentation and sampling.
     workers: data-loading worker processes per training process.
     agnostic_labels: one class ``object`` for every object (single-object sets).
-    train_only: ``None`` (every trainable parameter) or ``"grasp-head"``: only
+    train_only: ``None`` (every trainable parameter), ``"grasp-head"``: only
         the grasp head of ROI-GD or FCGN learns; the backbone and the detector
-        keep their weights (a grasp-only fine-tune).
+        keep their weights (a grasp-only fine-tune); or ``"detector"``: only
+        the RPN and the object head of ROI-GD or Faster R-CNN learn; the
+        backbone (and ROI-GD's grasp head) keep theirs, so ROI-GD's grasps on
+        any given ROI stay the same.
     augment: the augmentations (None: none).
     """
 

@@ -33,7 +33,7 @@ from roigd.train.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from roigd.train.distributed import DistContext, StepBatchSampler, barrier, mean_over_processes, step_seed, step_slots
 from roigd.train.finetune import load_grasp_teacher, load_init
 from roigd.train.history import TrainingLog, loss_column
-from roigd.train.run_dir import RunPaths, RunSpec, prepare_run_dir
+from roigd.train.run_dir import TRAINED_PARTS, RunPaths, RunSpec, prepare_run_dir
 from roigd.train.schedule import LRFactor
 from roigd.train.validation import Validator
 
@@ -101,9 +101,10 @@ def _build(spec: RunSpec, device: torch.device) -> tuple[nn.Module, torch.optim.
     torch.manual_seed(spec.train_config.seed)
     model = build_model(spec.model_kind, spec.label_map.num_classes, spec.model_config).to(device)
     cfg = spec.train_config
-    if cfg.train_only == "grasp-head":  # RunSpec checked that the network has one
+    if cfg.train_only is not None:  # RunSpec checked that the network has the part
         model.requires_grad_(False)
-        model.grasp_head.requires_grad_(True)
+        for part in TRAINED_PARTS[cfg.train_only]:
+            getattr(model, part).requires_grad_(True)
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
     return model, optimizer

@@ -28,6 +28,15 @@ RUN_FILE = "run.json"
 GRASP_HEAD_KINDS = ("roigd", "fcgn")
 """The networks with a ``grasp_head`` of their own (what ``train_only="grasp-head"`` trains)."""
 
+DETECTOR_KINDS = ("roigd", "faster-rcnn")
+"""The networks with an ``rpn`` and ``roi_heads`` of their own (what ``train_only="detector"`` trains)."""
+
+TRAIN_ONLY_KINDS = {"grasp-head": GRASP_HEAD_KINDS, "detector": DETECTOR_KINDS}
+"""For each ``train_only`` choice, the networks that have that part."""
+
+TRAINED_PARTS = {"grasp-head": ("grasp_head",), "detector": ("rpn", "roi_heads")}
+"""For each ``train_only`` choice, the network's submodules that learn."""
+
 RESUMABLE_CHANGES = ("steps", "epochs", "val_every", "val_max_images", "val_score", "checkpoint_every",
                      "log_every", "workers")
 """Train-config fields a resumed run may change (they do not change the steps already done; a new ``steps``
@@ -57,8 +66,9 @@ class RunSpec:
     init: str | None = None
 
     def __post_init__(self) -> None:
-        if self.train_config.train_only == "grasp-head" and self.model_kind not in GRASP_HEAD_KINDS:
-            raise UsageError(f"--train-only grasp-head needs a {' or '.join(GRASP_HEAD_KINDS)} network, "
+        part = self.train_config.train_only
+        if part is not None and self.model_kind not in TRAIN_ONLY_KINDS[part]:
+            raise UsageError(f"--train-only {part} needs a {' or '.join(TRAIN_ONLY_KINDS[part])} network, "
                              f"not {self.model_kind}")
         if self.model_config.grasp_distill_weight > 0 and (self.model_kind != "roigd" or self.init is None):
             raise UsageError("--grasp-distill-weight distils the grasp head of the --init checkpoint into a roigd "
