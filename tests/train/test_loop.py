@@ -56,7 +56,7 @@ def test_tiny_run_writes_log_curves_and_checkpoints(tiny_train, tiny_test, tmp_p
     assert loaded.label_map.names == ("blue", "red") and not loaded.model.training
 
 
-@pytest.mark.parametrize("train_only", [None, "grasp-head"])
+@pytest.mark.parametrize("train_only", [None, "grasp-head", "detector"])
 def test_resume_gives_the_weights_of_an_uninterrupted_run(tiny_train, tmp_path, train_only):
     spec = _spec(tiny_train, val_every=0, steps=4, train_only=train_only)
     train(spec, tiny_train, None, tmp_path / "full", QUIET)
