@@ -14,7 +14,11 @@ from roigd.data.transforms import AugmentConfig
 from roigd.errors import UsageError
 
 LR_SCHEDULES = ("constant", "step", "cosine", "inverse")
-TRAIN_ONLY = ("grasp-head", "detector")
+TRAIN_ONLY_PARTS = {"grasp-head": ("grasp_head",), "detector": ("rpn", "roi_heads")}
+"""For each ``train_only`` choice, the network's submodules that learn."""
+TRAIN_ONLY_KINDS = {"grasp-head": ("roigd", "fcgn"), "detector": ("roigd", "faster-rcnn")}
+"""For each ``train_only`` choice, the networks that have those submodules."""
+TRAIN_ONLY = tuple(TRAIN_ONLY_PARTS)
 
 
 @dataclass(frozen=True)

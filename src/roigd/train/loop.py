@@ -30,10 +30,11 @@ from roigd.data.torch_dataset import GraspTorchDataset, collate
 from roigd.errors import RoigdError
 from roigd.model.factory import build_model
 from roigd.train.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from roigd.train.config import TRAIN_ONLY_PARTS
 from roigd.train.distributed import DistContext, StepBatchSampler, barrier, mean_over_processes, step_seed, step_slots
 from roigd.train.finetune import load_grasp_teacher, load_init
 from roigd.train.history import TrainingLog, loss_column
-from roigd.train.run_dir import TRAINED_PARTS, RunPaths, RunSpec, prepare_run_dir
+from roigd.train.run_dir import RunPaths, RunSpec, prepare_run_dir
 from roigd.train.schedule import LRFactor
 from roigd.train.validation import Validator
 
@@ -103,7 +104,7 @@ def _build(spec: RunSpec, device: torch.device) -> tuple[nn.Module, torch.optim.
     cfg = spec.train_config
     if cfg.train_only is not None:  # RunSpec checked that the network has the part
         model.requires_grad_(False)
-        for part in TRAINED_PARTS[cfg.train_only]:
+        for part in TRAIN_ONLY_PARTS[cfg.train_only]:
             getattr(model, part).requires_grad_(True)
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)

@@ -21,21 +21,9 @@ from roigd.data.torch_dataset import LabelMap
 from roigd.errors import DataError, UsageError
 from roigd.fileio import atomic_write_text
 from roigd.model.config import ModelConfig
-from roigd.train.config import TrainConfig
+from roigd.train.config import TRAIN_ONLY_KINDS, TrainConfig
 
 RUN_FILE = "run.json"
-
-GRASP_HEAD_KINDS = ("roigd", "fcgn")
-"""The networks with a ``grasp_head`` of their own (what ``train_only="grasp-head"`` trains)."""
-
-DETECTOR_KINDS = ("roigd", "faster-rcnn")
-"""The networks with an ``rpn`` and ``roi_heads`` of their own (what ``train_only="detector"`` trains)."""
-
-TRAIN_ONLY_KINDS = {"grasp-head": GRASP_HEAD_KINDS, "detector": DETECTOR_KINDS}
-"""For each ``train_only`` choice, the networks that have that part."""
-
-TRAINED_PARTS = {"grasp-head": ("grasp_head",), "detector": ("rpn", "roi_heads")}
-"""For each ``train_only`` choice, the network's submodules that learn."""
 
 RESUMABLE_CHANGES = ("steps", "epochs", "val_every", "val_max_images", "val_score", "checkpoint_every",
                      "log_every", "workers")
