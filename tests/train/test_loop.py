@@ -11,7 +11,7 @@ from roigd.data.torch_dataset import LabelMap
 from roigd.errors import DataError, UsageError
 from roigd.model.factory import build_model
 from roigd.train.checkpoint import load_checkpoint, load_model, save_checkpoint
-from roigd.train.config import TrainConfig
+from roigd.train.config import TRAIN_ONLY_PARTS, TrainConfig
 from roigd.train.loop import TrainOptions, train
 from roigd.train.run_dir import RunSpec
 
@@ -20,11 +20,11 @@ from .conftest import tiny_model_config
 QUIET = TrainOptions(progress=False)
 
 
-def _spec(dataset, kind="roigd", **train_changes) -> RunSpec:
+def _spec(dataset, kind="roigd", model_config=None, **train_changes) -> RunSpec:
     base = dict(steps=4, batch_size=2, warmup_steps=1, val_every=2, checkpoint_every=2, log_every=1,
                 val_max_images=2, lr=0.01, seed=3)
     base.update(train_changes)
-    return RunSpec(kind, tiny_model_config(), TrainConfig(**base), LabelMap.from_dataset(dataset),
+    return RunSpec(kind, model_config or tiny_model_config(), TrainConfig(**base), LabelMap.from_dataset(dataset),
                    {"format": "vmrd", "root": "tiny", "split": "trainval", "val_split": "test"})
 
 
@@ -174,6 +174,21 @@ def test_train_only_a_part_leaves_the_rest_as_it_started(tiny_train, tmp_path, k
     moved = {key for key in start if not torch.equal(start[key], after[key])}
     assert moved and all(key.startswith(learners) for key in moved)
     assert all(any(key.startswith(prefix) for key in moved) for prefix in learners)  # each learning part moved
+
+
+@pytest.mark.parametrize("part", ["grasp-head", "detector"])
+def test_train_only_keeps_the_batch_norm_statistics_of_the_parts_that_do_not_learn(tiny_train, tmp_path, part):
+    config = tiny_model_config(norm_layer="bn")  # running statistics move in train mode
+    torch.manual_seed(3)
+    start = build_model("roigd", 2, config).state_dict()
+    moved = {}
+    for name, only in (("all", None), ("part", part)):
+        spec = _spec(tiny_train, model_config=config, val_every=2, steps=2, train_only=only)
+        train(spec, tiny_train, tiny_train, tmp_path / name, QUIET)  # validation between steps sets eval and back
+        after = _weights(tmp_path / name / "latest.pt")
+        moved[name] = {key for key in start if "running_" in key and not torch.equal(start[key], after[key])}
+    assert any(key.startswith("backbone.") for key in moved["all"])  # the check can fail
+    assert all(key.split(".")[0] in TRAIN_ONLY_PARTS[part] for key in moved["part"])  # the grasp head's move
 
 
 @pytest.mark.parametrize(("part", "kinds"), [("grasp-head", ("faster-rcnn", "cascade")),

@@ -53,7 +53,8 @@ class TrainConfig:
         keep their weights (a grasp-only fine-tune); or ``"detector"``: only
         the RPN and the object head of ROI-GD or Faster R-CNN learn; the
         backbone (and ROI-GD's grasp head) keep theirs, so ROI-GD's grasps on
-        any given ROI stay the same.
+        any given ROI stay the same. The parts that do not learn also keep
+        their batch norm statistics (their batch norm layers stay in eval mode).
     augment: the augmentations (None: none).
     """
 

@@ -111,6 +111,25 @@ def _build(spec: RunSpec, device: torch.device) -> tuple[nn.Module, torch.optim.
     return model, optimizer
 
 
+def _train_mode(trained: nn.Module, model: nn.Module, train_only: str | None) -> None:
+    """``trained.train()`` (``model`` or its DDP wrapper), with the batch norm layers of the parts of
+    ``model`` that do not learn kept in eval mode.
+
+    A frozen part's running statistics are weights too: in train mode its batch
+    norm layers (``--norm bn``) would still move them, and its outputs would use
+    the batch's statistics instead of the ones the part was trained with.
+    """
+    trained.train()
+    if train_only is None:
+        return
+    learning = TRAIN_ONLY_PARTS[train_only]
+    for name, part in model.named_children():
+        if name not in learning:
+            for module in part.modules():
+                if isinstance(module, nn.modules.batchnorm._BatchNorm):
+                    module.eval()
+
+
 def _checkpoint(spec: RunSpec, model: nn.Module, optimizer: torch.optim.Optimizer,
                 scheduler: torch.optim.lr_scheduler.LambdaLR, state: _State) -> Checkpoint:
     rng = {"torch": torch.get_rng_state()}
@@ -262,7 +281,7 @@ class _Run:
                 state.best_metric, state.best_step, state.best_name = value, state.step, name
                 save_checkpoint(self.paths.best, self.checkpoint())
             self.log.write()
-            self.model.train()
+            _train_mode(self.trained, self.model, self.spec.train_config.train_only)
         barrier(self.ctx)
 
     def save(self) -> None:
@@ -302,7 +321,7 @@ def train(spec: RunSpec, train_data: GraspDataset, val_data: GraspDataset | None
                                augment=cfg.augment is not None)
     loader = DataLoader(torch_set, batch_sampler=sampler, collate_fn=collate, num_workers=cfg.workers)
     start_step, started = run.state.step, time.perf_counter()
-    run.trained.train()
+    _train_mode(run.trained, run.model, cfg.train_only)
     last = time.perf_counter()
     for images, targets in loader:
         values, lr = run.step(images, targets)
