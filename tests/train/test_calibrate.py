@@ -14,6 +14,7 @@ from roigd.data.torch_dataset import GraspTorchDataset
 from roigd.data.vmrd import VMRDDataset
 from roigd.evaluation.calibration import GraspOutcomes, apply_platt
 from roigd.model.grasp_head import calibrate_scores
+from roigd.model.inference_options import InferenceOptions
 from roigd.train.calibrate import calibrate_checkpoint
 from roigd.train.checkpoint import load_checkpoint, load_model
 from tests.train.test_combine import _save
@@ -52,7 +53,7 @@ def test_calibration_is_written_and_applied(tmp_path, tiny_vmrd, monkeypatch) ->
     torch.testing.assert_close(after["grasp_scores"], calibrate_scores(before["grasp_scores"], (a, b)))
 
 
-#: (calibrate_checkpoint's argument, its value, the config field it writes, the value written as the checkpoint
+#: (calibrate_checkpoint's option, its value, the config field it writes, the value written as the checkpoint
 #: stores it, the CLI option and value, the JSON key and value the CLI reports)
 INFERENCE_SETTINGS = [
     ("test_flips", ("h", "v"), "grasp_test_flips", ["h", "v"], ["--test-flips", "h"], "test_flips", ["h"]),
@@ -79,7 +80,8 @@ def test_calibration_fits_the_scores_of_the_head_as_it_will_run(tmp_path, tiny_v
     data = VMRDDataset(tiny_vmrd, split=None)
     ids = data.split_ids("test")
     plain = calibrate_checkpoint(source, data, ids, tmp_path / "plain.pt", progress=False)
-    changed = calibrate_checkpoint(source, data, ids, tmp_path / "changed.pt", progress=False, **{argument: value})
+    changed = calibrate_checkpoint(source, data, ids, tmp_path / "changed.pt", progress=False,
+                                   options=InferenceOptions(**{argument: value}))
     assert (plain.test_flips, plain.grasp_roi) == ((), "proposal") and getattr(changed, argument) == value
     fitted = runs[1][ids[0]].detections
     assert fitted and any(not np.array_equal(a.grasp_scores, b.grasp_scores)

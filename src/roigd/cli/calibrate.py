@@ -12,6 +12,7 @@ from roigd.cli.output import emit_json, format_table
 from roigd.data.registry import open_dataset
 from roigd.errors import UsageError
 from roigd.model.config import CASCADE_GRASP_RULES, GRASP_TEST_ROIS
+from roigd.model.inference_options import InferenceOptions
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -67,7 +68,8 @@ def run(args: argparse.Namespace) -> int:
         if value is not None:
             raise UsageError(f"{option} is for a cascade; {args.checkpoint} is a {checkpoint.model_kind} model")
     result = calibrate_checkpoint(args.checkpoint, dataset, split_ids, args.out, progress=not args.json,
-                                  checkpoint=checkpoint, test_flips=args.test_flips, grasp_roi=args.grasp_roi)
+                                  checkpoint=checkpoint,
+                                  options=InferenceOptions(test_flips=args.test_flips, grasp_roi=args.grasp_roi))
     if args.json:
         emit_json({"kind": "roigd", **asdict(result), "calibration": list(result.calibration),
                    "test_flips": list(result.test_flips), "out": str(args.out)})
@@ -90,7 +92,8 @@ def _run_cascade(args: argparse.Namespace, dataset, split_ids, checkpoint) -> in
 
     choice = choose_cascade_threshold(args.checkpoint, dataset, split_ids, args.out, progress=not args.json,
                                       checkpoint=checkpoint, rule=args.grasp_rule,
-                                      min_grasp_height=args.min_grasp_height, test_flips=args.test_flips)
+                                      options=InferenceOptions(min_grasp_height=args.min_grasp_height,
+                                                               test_flips=args.test_flips))
     if args.json:
         emit_json({"kind": "cascade", **asdict(choice), "out": str(args.out)})
         return 0

@@ -42,16 +42,15 @@ class CalibrationResult:
 def calibrate_checkpoint(source: str | Path, dataset: GraspDataset, split_ids: Sequence[str] | None,
                          target: str | Path, progress: bool = True,
                          checkpoint: Checkpoint | None = None,
-                         test_flips: tuple[str, ...] | None = None,
-                         grasp_roi: str | None = None) -> CalibrationResult:
+                         options: InferenceOptions = InferenceOptions()) -> CalibrationResult:
     """Run the ROI-GD checkpoint ``source`` uncalibrated on ``split_ids``, fit, write ``target``.
 
     ``checkpoint``: ``source`` already loaded (read from ``source`` when None).
-    ``test_flips``: fit the scores the grasp head gives with these test-time
-    flips (``grasp_test_flips``, :mod:`roigd.model.test_flips`: its logits
-    are then averages over the views, which moves the scores), and write them
-    into ``target``; None: the checkpoint's setting. ``grasp_roi``: likewise
-    the ROI the grasp head sees (``grasp_test_roi``: ``proposal`` or ``box``).
+    ``options``: fit the scores the grasp head gives with these settings of
+    inference and write them into ``target`` (those left None: the
+    checkpoint's). With test-time flips (``test_flips``,
+    :mod:`roigd.model.test_flips`) its logits are averages over the views,
+    with ``grasp_roi="box"`` they come from another ROI: both move the scores.
 
     ``target`` is ``source`` with ``grasp_score_calibration`` set (weights,
     training state and everything else unchanged). UsageError for a model
@@ -62,7 +61,7 @@ def calibrate_checkpoint(source: str | Path, dataset: GraspDataset, split_ids: S
         raise UsageError(f"{source}: calibrate fits ROI-GD's grasp scores or the cascade's grasp threshold; "
                          f"this is a {checkpoint.model_kind} model")
     raw = ModelConfig.from_dict(checkpoint.model_config).replace(grasp_score_calibration=None)
-    raw = InferenceOptions(test_flips=test_flips, grasp_roi=grasp_roi).applied_to(raw)
+    raw = options.applied_to(raw)
     loaded = model_from_checkpoint(replace(checkpoint, model_config=raw.to_dict()), source=source)
     result = evaluate_loaded(loaded, dataset, split_ids, EvalRequest(progress=progress))
     ids = list(dataset.ids if split_ids is None else split_ids)

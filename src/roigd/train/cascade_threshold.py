@@ -106,16 +106,16 @@ def replay_cascade(outputs: _ImageOutputs, threshold: float, config: ModelConfig
 def choose_cascade_threshold(source: str | Path, dataset: GraspDataset, split_ids: Sequence[str] | None,
                              target: str | Path, grid: Sequence[float] = DEFAULT_GRID,
                              progress: bool = True, checkpoint: Checkpoint | None = None,
-                             rule: str | None = None, min_grasp_height: float | None = None,
-                             test_flips: tuple[str, ...] | None = None) -> ThresholdChoice:
+                             rule: str | None = None,
+                             options: InferenceOptions = InferenceOptions()) -> ThresholdChoice:
     """Pick the cascade checkpoint ``source``'s grasp threshold on ``split_ids``, write ``target``.
 
     ``target`` is ``source`` with ``cascade_grasp_thresh`` set (and
     ``cascade_grasp_rule`` when ``rule`` is given: the threshold is chosen for
-    that rule; None keeps the checkpoint's; likewise ``grasp_min_height`` when
-    ``min_grasp_height`` is given: the threshold is chosen with that reach
-    check; and ``grasp_test_flips`` when ``test_flips`` is given: FCGN's
-    scores are then averages over those views, :mod:`roigd.model.test_flips`);
+    that rule; None keeps the checkpoint's; likewise the settings of inference
+    that ``options`` sets, e.g. ``min_grasp_height``: the threshold is chosen
+    with that reach check, or ``test_flips``: FCGN's scores are then averages
+    over those views, :mod:`roigd.model.test_flips`);
     weights and everything else unchanged. ``checkpoint``: ``source`` already
     loaded (read from ``source`` when None). UsageError for a model other than the cascade, a data set
     without objects, an unknown rule, or an empty or out-of-range grid. With
@@ -131,9 +131,7 @@ def choose_cascade_threshold(source: str | Path, dataset: GraspDataset, split_id
     grid = sorted({float(t) for t in grid})
     if not grid or grid[0] < 0.0 or grid[-1] >= 1.0:
         raise UsageError(f"thresholds must lie in [0, 1), got {grid}")
-    loaded = model_from_checkpoint(checkpoint, source=source,
-                                   changes=InferenceOptions(min_grasp_height=min_grasp_height,
-                                                          test_flips=test_flips).changes())
+    loaded = model_from_checkpoint(checkpoint, source=source, changes=options.changes())
     config = loaded.config if rule is None else loaded.config.replace(cascade_grasp_rule=rule)
     part = dataset if split_ids is None else dataset.subset(split_ids)
     torch_set = GraspTorchDataset(part, loaded.label_map, loaded.config.input_mode, with_targets=False,
