@@ -23,8 +23,8 @@ def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO]:
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
-        os.chmod(tmp, _mode_for(target))
         with os.fdopen(fd, mode) as handle:
+            os.chmod(tmp, _mode_for(target))
             yield handle
             handle.flush()
             os.fsync(handle.fileno())
