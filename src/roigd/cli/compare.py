@@ -26,7 +26,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "the same images and say how much of their difference the choice of images alone "
                     "could make: the images are drawn with replacement, both files scored on each draw, "
                     "and the 2.5th-97.5th percentiles of B - A reported, with the share of draws where B "
-                    "is ahead. Metrics as in `roigd score`.")
+                    "is ahead. Metrics as in `roigd score`. Also counts the images whose top-1 grasp is right "
+                    "in one file only, with an exact sign test of the two counts.")
     parser.add_argument("a", type=Path, metavar="A.json", help="predictions file A")
     parser.add_argument("b", type=Path, metavar="B.json", help="predictions file B")
     add_data_args(parser)
@@ -67,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
 
     from roigd.cli.score import made_by_line
     from roigd.data.registry import open_dataset
-    from roigd.evaluation.bootstrap import paired_bootstrap
+    from roigd.evaluation.bootstrap import paired_bootstrap, top1_changes
     from roigd.evaluation.predictions import read_predictions_file
     from roigd.evaluation.scoring import judge, read_annotations
 
@@ -87,10 +88,12 @@ def run(args: argparse.Namespace) -> int:
     result = paired_bootstrap(*judged, resamples=args.resamples, seed=args.seed, progress=bar.update)
     bar.close()
     images = judged[0][0].images
+    changes = top1_changes(judged[0][0], judged[1][0])
     if args.json:
         emit_json({"a": str(args.a), "b": str(args.b), "images": images, "labellings": len(datasets),
                    "map_grasp_rank": args.rank, "made_by": {"a": files[args.a].made_by, "b": files[args.b].made_by},
-                   "resamples": args.resamples, "metrics": {name: d.to_dict() for name, d in result.items()}})
+                   "resamples": args.resamples, "metrics": {name: d.to_dict() for name, d in result.items()},
+                   "top1_changes": changes.to_dict()})
         return 0
     rows = [[name, d.a, d.b, d.difference, f"{d.low:+.4f} .. {d.high:+.4f}", percent(d.b_better)]
             for name, d in result.items()]
@@ -100,4 +103,7 @@ def run(args: argparse.Namespace) -> int:
     for name, path in (("A", args.a), ("B", args.b)):
         print(f"{name} {made_by_line(files[path].made_by)}")
     print(format_table(["metric", "A", "B", "B - A", "95% of draws", "draws with B ahead"], rows))
+    own = f" (against {args.data}'s labels)" if args.labels else ""
+    print(f"top-1 grasp right in A only on {changes.a_only} images, in B only on {changes.b_only}, of "
+          f"{changes.judged} judged{own}; sign test p = {changes.p_value:.3g}")
     return 0
