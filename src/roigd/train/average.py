@@ -1,0 +1,101 @@
+"""Weight averaging: one network whose weights lie between two of the same network.
+
+Two fine-tunes of one checkpoint (say, the grasp head alone re-trained on a
+new detector, and the checkpoint itself) often sit in one basin of the loss;
+the network halfway between them (a "model soup") can beat both at no cost at
+test time. :func:`average_checkpoints` writes ``(1 - weight) * A + weight * B``
+for every floating-point tensor of the chosen parts and keeps A's everywhere
+else (and A's integer buffers). A and B must be the same network: model kind,
+classes, parameter names and shapes, and model settings except the fields
+that only shape training (:data:`TRAINING_ONLY_FIELDS`) and the grasp-score
+calibration; the result takes A's settings, calibration included. The
+calibration was fitted to A's scores, so fit it again with ``roigd calibrate``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from roigd.errors import DataError, UsageError
+from roigd.model.config import ModelConfig
+from roigd.train.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from roigd.train.combine import GRASP_TRAINING_FIELDS
+from roigd.train.config import TRAIN_ONLY_PARTS
+
+TRAINING_ONLY_FIELDS = (*GRASP_TRAINING_FIELDS, "grasp_rank_weight", "grasp_distill_weight", "grasp_distill_flips",
+                        "grasp_score_calibration")
+"""Model-config fields in which A and B may differ (A's are kept)."""
+
+AVERAGE_PARTS = ("all", *TRAIN_ONLY_PARTS)
+"""What may be averaged: every tensor, or the submodules of a ``--train-only`` choice."""
+
+
+@dataclass(frozen=True)
+class Averaged:
+    """What :func:`average_checkpoints` wrote: the checkpoint and how many tensors were averaged."""
+
+    checkpoint: Checkpoint
+    averaged: int
+    kept: int
+
+
+def _prefixes(parts: str) -> tuple[str, ...] | None:
+    if parts not in AVERAGE_PARTS:
+        raise UsageError(f"parts must be one of {', '.join(AVERAGE_PARTS)}, got {parts!r}")
+    return None if parts == "all" else tuple(f"{name}." for name in TRAIN_ONLY_PARTS[parts])
+
+
+def _check_same_network(a: Checkpoint, b: Checkpoint, b_path: Path) -> None:
+    if a.model_kind != b.model_kind:
+        raise DataError(b_path, f"holds a {b.model_kind} network, not {a.model_kind} like the first checkpoint")
+    if a.label_map != b.label_map:
+        raise DataError(b_path, "has other classes than the first checkpoint")
+    conf_a, conf_b = ModelConfig.from_dict(a.model_config).to_dict(), ModelConfig.from_dict(b.model_config).to_dict()
+    differ = [name for name in conf_a if name not in TRAINING_ONLY_FIELDS and conf_a[name] != conf_b[name]]
+    if differ:
+        name = differ[0]
+        raise DataError(b_path, f"model config differs from the first checkpoint's in {name} "
+                                f"({conf_b[name]!r} against {conf_a[name]!r}): not the same network")
+    if a.model.keys() != b.model.keys():
+        extra = sorted(set(a.model) ^ set(b.model))
+        raise DataError(b_path, f"has other parameters than the first checkpoint (first: {extra[0]})")
+    for key, value in a.model.items():
+        if value.shape != b.model[key].shape or value.dtype != b.model[key].dtype:
+            raise DataError(b_path, f"parameter {key} is {tuple(b.model[key].shape)} {b.model[key].dtype}, "
+                                    f"the first checkpoint's {tuple(value.shape)} {value.dtype}")
+
+
+def average_checkpoints(a_path: str | Path, b_path: str | Path, target: str | Path, weight: float = 0.5,
+                        parts: str = "all") -> Averaged:
+    """Write ``(1 - weight) * A + weight * B`` over ``parts`` of two checkpoints to ``target``.
+
+    weight: B's share in [0, 1] (0 gives A's weights, 1 B's, on the parts).
+    parts: ``all`` or a key of :data:`roigd.train.config.TRAIN_ONLY_PARTS`
+        (``grasp-head``: ``grasp_head.*``; ``detector``: ``rpn.*`` and
+        ``roi_heads.*``); the network must have them.
+    The result is in the shipped form (no optimiser state, no training
+    settings); its metrics say what was averaged. Raises UsageError for a
+    weight or parts out of range and DataError (naming B) when the two are
+    not the same network; nothing is written then.
+    """
+    a_path, b_path = Path(a_path), Path(b_path)
+    if not 0.0 <= weight <= 1.0:
+        raise UsageError(f"the weight of the second checkpoint must lie in [0, 1], got {weight}")
+    prefixes = _prefixes(parts)
+    a, b = load_checkpoint(a_path), load_checkpoint(b_path)
+    _check_same_network(a, b, b_path)
+    chosen = [key for key in a.model if prefixes is None or key.startswith(prefixes)]
+    if not chosen:
+        raise DataError(a_path, f"a {a.model_kind} network has no {parts} to average")
+    state, averaged = dict(a.model), 0
+    for key in chosen:
+        if a.model[key].is_floating_point():
+            state[key] = (1.0 - weight) * a.model[key] + weight * b.model[key]
+            averaged += 1
+    record = {"averaged": {"a": str(a_path), "b": str(b_path), "weight": float(weight), "parts": parts,
+                           "a_step": a.step, "b_step": b.step}}
+    result = Checkpoint(model_kind=a.model_kind, model_config=a.model_config, label_map=a.label_map, step=a.step,
+                        model=state, metrics=record)
+    save_checkpoint(target, result)
+    return Averaged(checkpoint=result, averaged=averaged, kept=len(state) - averaged)
