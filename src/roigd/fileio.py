@@ -1,9 +1,10 @@
-"""Atomic file writing: a file is either the old one or the whole new one."""
+"""Atomic file writing (a file is either the old one or the whole new one), and why torch refused to load one."""
 
 from __future__ import annotations
 
 import contextlib
 import os
+import pickle
 import stat
 import tempfile
 from collections.abc import Iterator
@@ -54,3 +55,17 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically."""
     with atomic_open(path, "wb") as handle:
         handle.write(data)
+
+
+def torch_load_problem(exc: BaseException) -> str:
+    """One line on why ``torch.load(..., weights_only=True)`` refused a file.
+
+    torch's own text runs to many lines and suggests ``weights_only=False``,
+    which would run any code the file holds; roigd never does that.
+    """
+    text = str(exc).strip()
+    if isinstance(exc, pickle.UnpicklingError) and text.startswith("Weights only load failed"):
+        if "can still be loaded" in text:
+            return "holds pickled Python objects, which roigd does not load"
+        return "not a torch.save file, or truncated or corrupt"
+    return text.splitlines()[0] if text else exc.__class__.__name__

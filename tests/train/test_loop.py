@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+from fractions import Fraction
 
 import pytest
 import torch
@@ -103,11 +104,15 @@ def test_corrupt_or_foreign_checkpoints_are_data_errors(tiny_train, tmp_path):
     garbage.write_bytes(b"not a checkpoint at all")
     foreign = tmp_path / "foreign.pt"
     torch.save({"weights": torch.zeros(3)}, foreign)
-    for path, message in ((truncated, "truncated or corrupt"), (garbage, "truncated or corrupt"),
-                          (foreign, "not a roigd checkpoint"), (tmp_path / "missing.pt", "no such")):
+    pickled = tmp_path / "pickled.pt"
+    torch.save({"format": "roigd-checkpoint", "value": Fraction(1, 3)}, pickled)  # a class, not a plain value
+    for path, message in ((truncated, "truncated or corrupt"), (garbage, "not a torch.save file, or truncated"),
+                          (foreign, "not a roigd checkpoint"), (tmp_path / "missing.pt", "no such"),
+                          (pickled, "holds pickled Python objects, which roigd does not load")):
         with pytest.raises(DataError, match=message) as info:
             load_checkpoint(path)
         assert str(path) in str(info.value)
+        assert "\n" not in str(info.value) and "weights_only` set to `False" not in str(info.value)
 
 
 def test_checkpoint_round_trip_keeps_everything(tiny_train, tmp_path):

@@ -34,6 +34,7 @@ from torchvision.models.resnet import BasicBlock, Bottleneck
 from torchvision.ops.misc import FrozenBatchNorm2d
 
 from roigd.errors import UsageError
+from roigd.fileio import torch_load_problem
 from roigd.model import efficientnet
 from roigd.model.config import ModelConfig
 
@@ -139,7 +140,7 @@ def read_state_dict(path: Path) -> dict[str, torch.Tensor]:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for a bad file
-        raise UsageError(f"{path}: not a readable state dict ({exc})") from exc
+        raise UsageError(f"{path}: not a readable state dict ({torch_load_problem(exc)})") from exc
     if not isinstance(state, dict):
         raise UsageError(f"{path}: expected a state dict, got {type(state).__name__}")
     return state

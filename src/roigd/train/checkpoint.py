@@ -25,7 +25,7 @@ from torch import nn
 
 from roigd.data.torch_dataset import LabelMap
 from roigd.errors import DataError, RoigdError, UsageError
-from roigd.fileio import atomic_open
+from roigd.fileio import atomic_open, torch_load_problem
 from roigd.model.config import ModelConfig
 from roigd.model.factory import MODEL_KINDS, build_model
 
@@ -83,8 +83,13 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     try:
         data = torch.load(path, map_location=map_location, weights_only=True)
     except (RuntimeError, EOFError, OSError, ValueError, pickle.UnpicklingError, zipfile.BadZipFile) as exc:
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else exc.__class__.__name__
-        raise DataError(path, f"not a readable checkpoint (truncated or corrupt?): {reason}") from None
+        problem = torch_load_problem(exc)
+        if problem.startswith("holds pickled"):
+            raise DataError(path, f"{problem} (a checkpoint holds only tensors and plain values; write it with "
+                                  "roigd train or roigd export)") from None
+        if problem.startswith("not a torch.save file"):
+            raise DataError(path, f"not a readable checkpoint ({problem})") from None
+        raise DataError(path, f"not a readable checkpoint (truncated or corrupt?): {problem}") from None
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
         raise DataError(path, "not a roigd checkpoint (no 'format': 'roigd-checkpoint' entry)")
     if data.get("version") != CHECKPOINT_VERSION:
