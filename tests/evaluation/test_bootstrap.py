@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from roigd.cli.main import main
-from roigd.evaluation.bootstrap import METRICS, paired_bootstrap, resampled_metrics, sign_test, top1_changes
+from roigd.evaluation.bootstrap import METRICS, paired_bootstrap, resampled_metrics
 from roigd.evaluation.predictions import Detection, ImagePredictions, ground_truth_predictions, write_predictions
 from roigd.evaluation.scoring import judge, score
 from roigd.records import Annotation, GraspObject
@@ -138,9 +138,11 @@ def test_cli_compare_json_table_and_errors(tmp_path: Path, capsys: pytest.Captur
     assert result["map_grasp_rank"] == "object"
     # scenes 2 and 3 have grasps: right in B (the ground truth) only, wrong in A (no prediction)
     assert result["top1_changes"] == {"judged": 3, "a_only": 0, "b_only": 2, "p_value": 0.5}
+    assert result["object_changes"]["a_only"] == 0 and result["object_changes"]["b_only"] > 0
     code, out, _ = compare(capsys, *args, "--split", "test", "--resamples", "10")
     assert code == 0 and "2 images, 10 draws" in out and "map_grasp" in out
     assert "right in A only on 0 images, in B only on 2, of 2 judged; sign test p = 0.5" in out
+    assert "objects with grasps found with a right top grasp in A only: 0, in B only: " in out
     code, out, _ = compare(capsys, *args, "--resamples", "10", "--rank", "pair", "--json")
     assert code == 0 and json.loads(out)["map_grasp_rank"] == "pair"
     assert json.loads(out)["metrics"]["map_grasp"]["b"] == 1.0
@@ -239,28 +241,3 @@ def test_cli_compare_with_other_labellings(tmp_path: Path, capsys: pytest.Captur
     assert code == 2 and out == "" and len(err.strip().splitlines()) == 1
     assert "moved" in err and "image 00002 has other objects" in err
 
-
-def test_sign_test_matches_the_binomial_tails() -> None:
-    assert sign_test(0, 0) == 1.0
-    assert sign_test(3, 3) == 1.0
-    assert sign_test(0, 5) == pytest.approx(2 / 32)
-    assert sign_test(12, 7) == sign_test(7, 12) == pytest.approx(2 * sum(
-        __import__("math").comb(19, i) for i in range(8)) / 2 ** 19)
-    assert 0.35 < sign_test(12, 7) < 0.37  # 0.359: five images in nineteen say little
-    assert sign_test(0, 20) < 2e-6
-
-
-def test_top1_changes_count_the_images_right_in_one_file_only() -> None:
-    rng = np.random.default_rng(5)
-    data, preds = random_scenes(rng, 60)
-    _, other = random_scenes(np.random.default_rng(6), 60)
-    a, b = judge(data, preds), judge(data, other)
-    changes = top1_changes(a, b)
-    both = np.isfinite(a.top1) & np.isfinite(b.top1)
-    assert changes.judged == int(both.sum()) and 0 < changes.judged <= 60
-    assert changes.a_only - changes.b_only == round(changes.judged * (a.top1[both].mean() - b.top1[both].mean()))
-    assert changes.a_only > 0 and changes.b_only > 0
-    same = top1_changes(a, a)
-    assert (same.a_only, same.b_only, same.p_value) == (0, 0, 1.0)
-    with pytest.raises(ValueError, match="judged on"):
-        top1_changes(a, judge(*random_scenes(rng, 5)))

@@ -27,7 +27,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "could make: the images are drawn with replacement, both files scored on each draw, "
                     "and the 2.5th-97.5th percentiles of B - A reported, with the share of draws where B "
                     "is ahead. Metrics as in `roigd score`. Also counts the images whose top-1 grasp is right "
-                    "in one file only, with an exact sign test of the two counts.")
+                    "in one file only, and the objects found with a right top grasp in one file only, each with "
+                    "an exact sign test of the two counts.")
     parser.add_argument("a", type=Path, metavar="A.json", help="predictions file A")
     parser.add_argument("b", type=Path, metavar="B.json", help="predictions file B")
     add_data_args(parser)
@@ -68,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
 
     from roigd.cli.score import made_by_line
     from roigd.data.registry import open_dataset
-    from roigd.evaluation.bootstrap import paired_bootstrap, top1_changes
+    from roigd.evaluation.bootstrap import paired_bootstrap
+    from roigd.evaluation.paired_counts import object_changes, top1_changes
     from roigd.evaluation.predictions import read_predictions_file
     from roigd.evaluation.scoring import judge, read_annotations
 
@@ -89,11 +91,13 @@ def run(args: argparse.Namespace) -> int:
     bar.close()
     images = judged[0][0].images
     changes = top1_changes(judged[0][0], judged[1][0])
+    objects = object_changes(judged[0][0], judged[1][0])
     if args.json:
         emit_json({"a": str(args.a), "b": str(args.b), "images": images, "labellings": len(datasets),
                    "map_grasp_rank": args.rank, "made_by": {"a": files[args.a].made_by, "b": files[args.b].made_by},
                    "resamples": args.resamples, "metrics": {name: d.to_dict() for name, d in result.items()},
-                   "top1_changes": changes.to_dict()})
+                   "top1_changes": changes.to_dict(),
+                   "object_changes": None if objects is None else objects.to_dict()})
         return 0
     rows = [[name, d.a, d.b, d.difference, f"{d.low:+.4f} .. {d.high:+.4f}", percent(d.b_better)]
             for name, d in result.items()]
@@ -106,4 +110,7 @@ def run(args: argparse.Namespace) -> int:
     own = f" (against {args.data}'s labels)" if args.labels else ""
     print(f"top-1 grasp right in A only on {changes.a_only} images, in B only on {changes.b_only}, of "
           f"{changes.judged} judged{own}; sign test p = {changes.p_value:.3g}")
+    if objects is not None:
+        print(f"objects with grasps found with a right top grasp in A only: {objects.a_only}, in B only: "
+              f"{objects.b_only}, of {objects.judged}{own}; sign test p = {objects.p_value:.3g}")
     return 0

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from math import comb
 
 import numpy as np
 
@@ -162,46 +161,3 @@ def paired_bootstrap(a: Judged, b: Judged, resamples: int = 1000, seed: int = 0,
                                b_better=float(np.mean(d > 0)) if d.size else float("nan"))
     return out
 
-
-@dataclass(frozen=True)
-class Top1Changes:
-    """Where two files' top-1 grasps differ in outcome, image by image (one labelling).
-
-    judged: images judged in both files (with ground-truth grasps).
-    a_only / b_only: images whose top-1 grasp is right in A only / in B only.
-    p_value: two-sided exact sign test (McNemar's) of ``a_only`` against
-        ``b_only``: the chance of a split at least this uneven if each changed
-        image were a fair coin; 1.0 when no image changed.
-    """
-
-    judged: int
-    a_only: int
-    b_only: int
-    p_value: float
-
-    def to_dict(self) -> dict[str, float]:
-        return {"judged": self.judged, "a_only": self.a_only, "b_only": self.b_only, "p_value": self.p_value}
-
-
-def sign_test(a_only: int, b_only: int) -> float:
-    """Two-sided exact binomial p-value of ``a_only`` against ``b_only`` successes at 1/2."""
-    n, k = a_only + b_only, min(a_only, b_only)
-    if n == 0:
-        return 1.0
-    tail = sum(comb(n, i) for i in range(k + 1)) / 2.0 ** n
-    return min(1.0, 2.0 * tail)
-
-
-def top1_changes(a: JudgedImages, b: JudgedImages) -> Top1Changes:
-    """Count the images whose top-1 grasp is right in one file and wrong in the other.
-
-    The paired view of ``grasp_accuracy``: a difference of 1.3 points on 386
-    judged images may be 5 images one way and 0 the other, or 12 and 7.
-    Raises ValueError when the two were judged on different numbers of images.
-    """
-    if a.images != b.images:
-        raise ValueError(f"the two files were judged on {sorted({a.images, b.images})} images")
-    both = np.isfinite(a.top1) & np.isfinite(b.top1)
-    right_a, right_b = a.top1[both] == 1.0, b.top1[both] == 1.0
-    a_only, b_only = int(np.sum(right_a & ~right_b)), int(np.sum(right_b & ~right_a))
-    return Top1Changes(judged=int(both.sum()), a_only=a_only, b_only=b_only, p_value=sign_test(a_only, b_only))

@@ -326,6 +326,8 @@ class Judgement:
         order (``object_tp`` when that order is the object score's).
     grasp_scores: (D,) the scores mAP with grasp ranks by
         (:meth:`Detections.ranking_scores`).
+    gt_index: (D,) int64 the ground-truth object row each detection matched
+        best (-1: none; :class:`DetectionMatch`), or None.
     """
 
     object_tp: np.ndarray
@@ -333,6 +335,7 @@ class Judgement:
     grasp_counted: np.ndarray
     grasp_first: np.ndarray
     grasp_scores: np.ndarray
+    gt_index: np.ndarray | None = None
 
 
 def judge_detections(dets: Detections, truth: GroundTruth, iou_threshold: float = BOX_IOU_THRESHOLD,
@@ -351,7 +354,7 @@ def judge_detections(dets: Detections, truth: GroundTruth, iou_threshold: float 
     owner = np.where(grasp_first & ~no_grasp_object, match.gt_index, -1)
     grasp_ok = grouped_rectangle_metric(dets.top_grasps, owner, truth.grasps, truth.grasp_owner)
     return Judgement(object_tp=match.first, grasp_tp=grasp_first & grasp_ok, grasp_counted=~no_grasp_object,
-                     grasp_first=grasp_first, grasp_scores=grasp_scores)
+                     grasp_first=grasp_first, grasp_scores=grasp_scores, gt_index=match.gt_index)
 
 
 @dataclass(frozen=True)
