@@ -353,6 +353,16 @@ class ModelConfig:
         return cls(**values)
 
 
+def first_difference(a: dict, b: dict, ignore: tuple[str, ...] = ()) -> tuple[str, Any, Any] | None:
+    """The first field (in field order) where model configs ``a`` and ``b`` (``to_dict()`` form, older
+    checkpoints' dicts included) differ outside ``ignore``, with its two values; None when they agree."""
+    a, b = ModelConfig.from_dict(a).to_dict(), ModelConfig.from_dict(b).to_dict()
+    for name in a:
+        if name not in ignore and a[name] != b[name]:
+            return name, a[name], b[name]
+    return None
+
+
 def transposes(flip: str) -> bool:
     """Whether the view ``flip`` of :data:`TEST_FLIPS` swaps x and y (``"t"``, ``"ht"``, ``"vt"``, ``"hvt"``)."""
     return flip.endswith("t")

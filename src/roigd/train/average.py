@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from roigd.errors import DataError, UsageError
-from roigd.model.config import ModelConfig
+from roigd.model.config import first_difference
 from roigd.train.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from roigd.train.combine import GRASP_TRAINING_FIELDS
 from roigd.train.config import TRAIN_ONLY_PARTS
@@ -51,12 +51,11 @@ def _check_same_network(a: Checkpoint, b: Checkpoint, b_path: Path) -> None:
         raise DataError(b_path, f"holds a {b.model_kind} network, not {a.model_kind} like the first checkpoint")
     if a.label_map != b.label_map:
         raise DataError(b_path, "has other classes than the first checkpoint")
-    conf_a, conf_b = ModelConfig.from_dict(a.model_config).to_dict(), ModelConfig.from_dict(b.model_config).to_dict()
-    differ = [name for name in conf_a if name not in TRAINING_ONLY_FIELDS and conf_a[name] != conf_b[name]]
-    if differ:
-        name = differ[0]
+    differ = first_difference(a.model_config, b.model_config, ignore=TRAINING_ONLY_FIELDS)
+    if differ is not None:
+        name, a_value, b_value = differ
         raise DataError(b_path, f"model config differs from the first checkpoint's in {name} "
-                                f"({conf_b[name]!r} against {conf_a[name]!r}): not the same network")
+                                f"({b_value!r} against {a_value!r}): not the same network")
     if a.model.keys() != b.model.keys():
         extra = sorted(set(a.model) ^ set(b.model))
         raise DataError(b_path, f"has other parameters than the first checkpoint (first: {extra[0]})")

@@ -19,7 +19,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from roigd.errors import DataError, UsageError
-from roigd.model.config import ModelConfig
+from roigd.model.config import ModelConfig, first_difference
 from roigd.train.checkpoint import Checkpoint, load_checkpoint, model_from_checkpoint, save_checkpoint
 
 #: Model-config fields that only change how the grasp head is trained.
@@ -41,12 +41,12 @@ def part_state(checkpoint: Checkpoint, part: str, path: Path) -> dict:
 
 
 def _merged_config(detector: dict, grasper: dict, grasper_path: Path) -> ModelConfig:
-    det, grasp = ModelConfig.from_dict(detector).to_dict(), ModelConfig.from_dict(grasper).to_dict()
-    differ = [name for name in det if name not in GRASP_TRAINING_FIELDS and det[name] != grasp[name]]
-    if differ:
-        name = differ[0]
+    differ = first_difference(detector, grasper, ignore=GRASP_TRAINING_FIELDS)
+    if differ is not None:
+        name, det_value, grasp_value = differ
         raise UsageError(f"{grasper_path}: model config differs from the detector's in {name} "
-                         f"({grasp[name]!r} against {det[name]!r}); the two parts must share it")
+                         f"({grasp_value!r} against {det_value!r}); the two parts must share it")
+    det, grasp = ModelConfig.from_dict(detector).to_dict(), ModelConfig.from_dict(grasper).to_dict()
     return ModelConfig.from_dict({**det, **{name: grasp[name] for name in GRASP_TRAINING_FIELDS}})
 
 
