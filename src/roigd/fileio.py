@@ -57,6 +57,12 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
         handle.write(data)
 
 
+PICKLED_OBJECTS = "holds pickled Python objects, which roigd does not load"
+""":func:`torch_load_problem` for a torch file that holds more than tensors and plain values."""
+NOT_A_TORCH_FILE = "not a torch.save file, or truncated or corrupt"
+""":func:`torch_load_problem` for a file torch cannot unpickle at all."""
+
+
 def torch_load_problem(exc: BaseException) -> str:
     """One line on why ``torch.load(..., weights_only=True)`` refused a file.
 
@@ -66,6 +72,6 @@ def torch_load_problem(exc: BaseException) -> str:
     text = str(exc).strip()
     if isinstance(exc, pickle.UnpicklingError) and text.startswith("Weights only load failed"):
         if "can still be loaded" in text:
-            return "holds pickled Python objects, which roigd does not load"
-        return "not a torch.save file, or truncated or corrupt"
+            return PICKLED_OBJECTS
+        return NOT_A_TORCH_FILE
     return text.splitlines()[0] if text else exc.__class__.__name__

@@ -240,4 +240,3 @@ def test_cli_compare_with_other_labellings(tmp_path: Path, capsys: pytest.Captur
     code, out, err = compare(capsys, *args, "--labels", str(moved))
     assert code == 2 and out == "" and len(err.strip().splitlines()) == 1
     assert "moved" in err and "image 00002 has other objects" in err
-

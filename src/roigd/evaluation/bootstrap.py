@@ -160,4 +160,3 @@ def paired_bootstrap(a: Judged, b: Judged, resamples: int = 1000, seed: int = 0,
         out[name] = Difference(a=base_a[name], b=base_b[name], low=float(low), high=float(high),
                                b_better=float(np.mean(d > 0)) if d.size else float("nan"))
     return out
-

@@ -327,7 +327,7 @@ class Judgement:
     grasp_scores: (D,) the scores mAP with grasp ranks by
         (:meth:`Detections.ranking_scores`).
     gt_index: (D,) int64 the ground-truth object row each detection matched
-        best (-1: none; :class:`DetectionMatch`), or None.
+        best (-1: none; :class:`DetectionMatch`).
     """
 
     object_tp: np.ndarray
@@ -335,7 +335,7 @@ class Judgement:
     grasp_counted: np.ndarray
     grasp_first: np.ndarray
     grasp_scores: np.ndarray
-    gt_index: np.ndarray | None = None
+    gt_index: np.ndarray
 
 
 def judge_detections(dets: Detections, truth: GroundTruth, iou_threshold: float = BOX_IOU_THRESHOLD,

@@ -25,7 +25,7 @@ from torch import nn
 
 from roigd.data.torch_dataset import LabelMap
 from roigd.errors import DataError, RoigdError, UsageError
-from roigd.fileio import atomic_open, torch_load_problem
+from roigd.fileio import NOT_A_TORCH_FILE, PICKLED_OBJECTS, atomic_open, torch_load_problem
 from roigd.model.config import ModelConfig
 from roigd.model.factory import MODEL_KINDS, build_model
 
@@ -84,10 +84,10 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         data = torch.load(path, map_location=map_location, weights_only=True)
     except (RuntimeError, EOFError, OSError, ValueError, pickle.UnpicklingError, zipfile.BadZipFile) as exc:
         problem = torch_load_problem(exc)
-        if problem.startswith("holds pickled"):
+        if problem == PICKLED_OBJECTS:
             raise DataError(path, f"{problem} (a checkpoint holds only tensors and plain values; write it with "
                                   "roigd train or roigd export)") from None
-        if problem.startswith("not a torch.save file"):
+        if problem == NOT_A_TORCH_FILE:
             raise DataError(path, f"not a readable checkpoint ({problem})") from None
         raise DataError(path, f"not a readable checkpoint (truncated or corrupt?): {problem}") from None
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
