@@ -14,7 +14,8 @@ from roigd.train.presets import PRESETS
 _TRAIN_FIELDS = {"steps": "steps", "epochs": "epochs", "batch_size": "batch_size", "micro_batch": "micro_batch",
                  "lr": "lr", "seed": "seed", "workers": "workers", "val_every": "val_every",
                  "val_max_images": "val_max_images", "checkpoint_every": "checkpoint_every",
-                 "log_every": "log_every", "warmup_steps": "warmup_steps", "train_only": "train_only"}
+                 "log_every": "log_every", "warmup_steps": "warmup_steps", "train_only": "train_only",
+                 "average_from": "average_from"}
 _MODEL_FIELDS = {"backbone": "backbone", "input_mode": "input_mode", "depth_encoding": "depth_encoding",
                  "min_size": "min_size", "max_size": "max_size", "grasp_rank_weight": "grasp_rank_weight",
                  "rpn_anchor_sizes": "rpn_anchor_sizes", "grasp_anchor_size": "grasp_anchor_size",
@@ -37,9 +38,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "train", help="train a network (roigd, fcgn, faster-rcnn, cascade)",
         description="Train a network on a data set into a run folder (run.json, log.csv, curves.png, "
-                    "latest.pt, best.pt). Start from a preset and change single settings; --resume "
-                    "continues a stopped run exactly. Under `torchrun --nproc_per_node N` the batch is "
-                    "shared over N processes (DDP: gloo on CPU, nccl on GPU).")
+                    "latest.pt, best.pt; averaged.pt with --average-from). Start from a preset and change "
+                    "single settings; --resume continues a stopped run exactly. Under `torchrun "
+                    "--nproc_per_node N` the batch is shared over N processes (DDP: gloo on CPU, nccl on GPU).")
     add_data_args(parser, "data set folder; repeat to train on several (image ids become FOLDER/ID)", repeat=True)
     parser.add_argument("--model", choices=MODEL_KINDS, help="network (default: roigd)")
     parser.add_argument("--out", required=True, type=Path, help="run folder")
@@ -66,6 +67,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="validate on at most this many images (evenly spaced over the split)")
     parser.add_argument("--checkpoint-every", type=int, help="write latest.pt every N steps")
     parser.add_argument("--log-every", type=int, help="add a CSV row every N steps")
+    parser.add_argument("--average-from", type=int, metavar="STEP",
+                        help="also keep the mean of the weights after each step past STEP (0: the whole run; "
+                             "stochastic weight averaging, beyond the paper) and write it to averaged.pt with each "
+                             "latest.pt; evaluate and calibrate it like any checkpoint (default: off)")
     parser.add_argument("--no-augment", action="store_true", help="no photometric, flip or rotation changes")
     parser.add_argument("--no-val-score", action="store_true", help="validate by loss only (no scoring)")
     parser.add_argument("--agnostic-labels", action="store_true",
@@ -131,7 +136,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     summary = {"run": str(result.run_dir), "step": result.step, "total_steps": result.total_steps,
                "images_per_s": result.images_per_s, "best_metric": result.best_metric,
-               "best_step": result.best_step, "validation": result.last_validation}
+               "best_step": result.best_step,
+               "averaged": None if result.averaged is None else str(result.averaged),
+               "validation": result.last_validation}
     if args.json:
         emit_json(summary)
     else:

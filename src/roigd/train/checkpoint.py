@@ -7,7 +7,11 @@ A checkpoint file is ``torch.save`` of one dict (written atomically)::
      "train_config": {...} or None, "step": 1200,
      "model": state_dict, "optimizer": state_dict or None,
      "scheduler": state_dict or None, "rng": {"torch": ByteTensor} or None,
-     "metrics": {"best_metric": ..., "best_step": ...}}
+     "metrics": {"best_metric": ..., "best_step": ...},
+     "average": {"count": n, "mean": {name: tensor}} or None}
+
+``average`` is the running mean of ``roigd train --average-from`` (to resume
+it); files written before it existed lack the key and read as None.
 
 It holds no pickled classes, so it loads with ``torch.load(weights_only=True)``.
 """
@@ -45,6 +49,7 @@ class Checkpoint:
     model: the model's state dict; optimizer, scheduler: theirs (or None).
     rng: random-generator states (or None).
     metrics: plain values such as the best validation metric so far.
+    average: the state of the run's weight average (``--average-from``), or None.
     """
 
     model_kind: str
@@ -57,13 +62,14 @@ class Checkpoint:
     scheduler: dict | None = None
     rng: dict | None = None
     metrics: dict = field(default_factory=dict)
+    average: dict | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "model_kind": self.model_kind,
                 "model_config": self.model_config, "label_map": self.label_map,
                 "train_config": self.train_config, "step": int(self.step), "model": self.model,
                 "optimizer": self.optimizer, "scheduler": self.scheduler, "rng": self.rng,
-                "metrics": dict(self.metrics)}
+                "metrics": dict(self.metrics), "average": self.average}
 
 
 def save_checkpoint(path: str | Path, checkpoint: Checkpoint) -> None:
@@ -102,17 +108,18 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     return Checkpoint(model_kind=data["model_kind"], model_config=data["model_config"],
                       label_map=data["label_map"], step=int(data["step"]), model=data["model"],
                       train_config=data.get("train_config"), optimizer=data.get("optimizer"),
-                      scheduler=data.get("scheduler"), rng=data.get("rng"), metrics=data.get("metrics") or {})
+                      scheduler=data.get("scheduler"), rng=data.get("rng"), metrics=data.get("metrics") or {},
+                      average=data.get("average"))
 
 
 def export_checkpoint(source: str | Path, target: str | Path) -> Checkpoint:
-    """Write ``source`` without optimiser, scheduler and RNG states to ``target`` (for shipping).
+    """Write ``source`` without optimiser, scheduler, RNG and weight-average states to ``target`` (for shipping).
 
     The result loads with :func:`load_model` like the original and gives the
     same outputs; it cannot be resumed from. Returns what was written.
     """
     full = load_checkpoint(source)
-    slim = replace(full, optimizer=None, scheduler=None, rng=None)
+    slim = replace(full, optimizer=None, scheduler=None, rng=None, average=None)
     save_checkpoint(target, slim)
     return slim
 

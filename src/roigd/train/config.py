@@ -55,6 +55,10 @@ class TrainConfig:
         backbone (and ROI-GD's grasp head) keep theirs, so ROI-GD's grasps on
         any given ROI stay the same. The parts that do not learn also keep
         their batch norm statistics (their batch norm layers stay in eval mode).
+    average_from: also keep the mean of the network's weights after each of
+        the steps ``average_from + 1`` to the last (0: every step of the run;
+        None: off), written to the run's ``averaged.pt`` (see
+        :mod:`roigd.train.running_average`); must be before the last step.
     augment: the augmentations (None: none).
     """
 
@@ -81,6 +85,7 @@ class TrainConfig:
     workers: int = 0
     agnostic_labels: bool = False
     train_only: str | None = None
+    average_from: int | None = None
     augment: AugmentConfig | None = field(default_factory=AugmentConfig)
 
     def __post_init__(self) -> None:
@@ -100,6 +105,8 @@ class TrainConfig:
         if self.train_only is not None and self.train_only not in TRAIN_ONLY:
             raise UsageError(f"train config: train_only must be one of {', '.join(TRAIN_ONLY)} or None, "
                              f"got {self.train_only!r}")
+        if self.average_from is not None and int(self.average_from) < 0:
+            raise UsageError(f"train config: average_from must be >= 0, got {self.average_from}")
         if self.epochs is not None and self.epochs <= 0:
             raise UsageError(f"train config: epochs must be > 0, got {self.epochs}")
 

@@ -7,7 +7,9 @@ a resumed run continues exactly like an uninterrupted one. The loss of a step
 is the mean of the losses of its micro-batches; with ``P`` processes each
 computes its share and DDP averages the gradients, so ``P`` processes with
 ``B / P`` images each do what one process with batch ``B`` and
-``micro_batch = B / P`` does.
+``micro_batch = B / P`` does. With ``average_from`` the run also keeps the
+mean of its weights over the later steps (``averaged.pt``, written with each
+``latest.pt``, which carries the mean's state for a resume).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from tqdm import tqdm
 
 from roigd.data.base import GraspDataset
 from roigd.data.torch_dataset import GraspTorchDataset, collate
-from roigd.errors import RoigdError
+from roigd.errors import RoigdError, UsageError
 from roigd.model.factory import build_model
 from roigd.train.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from roigd.train.config import TRAIN_ONLY_PARTS
@@ -35,6 +37,7 @@ from roigd.train.distributed import DistContext, StepBatchSampler, barrier, mean
 from roigd.train.finetune import load_grasp_teacher, load_init
 from roigd.train.history import TrainingLog, loss_column
 from roigd.train.run_dir import RunPaths, RunSpec, prepare_run_dir
+from roigd.train.running_average import RunningAverage
 from roigd.train.schedule import LRFactor
 from roigd.train.validation import Validator
 
@@ -67,6 +70,7 @@ class TrainResult:
     images_per_s: mean training speed of this call (all processes together).
     best_metric / best_step: best validation value so far and its step.
     last_validation: the last validation's values (``val_*`` keys).
+    averaged: the run's ``averaged.pt`` (``average_from``), or None.
     """
 
     run_dir: Path
@@ -76,6 +80,7 @@ class TrainResult:
     best_metric: float | None
     best_step: int | None
     last_validation: dict[str, float] = field(default_factory=dict)
+    averaged: Path | None = None
 
 
 @dataclass
@@ -131,7 +136,8 @@ def _train_mode(trained: nn.Module, model: nn.Module, train_only: str | None) ->
 
 
 def _checkpoint(spec: RunSpec, model: nn.Module, optimizer: torch.optim.Optimizer,
-                scheduler: torch.optim.lr_scheduler.LambdaLR, state: _State) -> Checkpoint:
+                scheduler: torch.optim.lr_scheduler.LambdaLR, state: _State,
+                average: RunningAverage | None) -> Checkpoint:
     rng = {"torch": torch.get_rng_state()}
     if torch.cuda.is_available() and torch.cuda.is_initialized():
         rng["cuda"] = torch.cuda.get_rng_state_all()
@@ -140,13 +146,26 @@ def _checkpoint(spec: RunSpec, model: nn.Module, optimizer: torch.optim.Optimize
     return Checkpoint(model_kind=spec.model_kind, model_config=spec.model_config.to_dict(),
                       label_map=spec.label_map.to_dict(), train_config=spec.train_config.to_dict(),
                       step=state.step, model=model.state_dict(), optimizer=optimizer.state_dict(),
-                      scheduler=scheduler.state_dict(), rng=rng, metrics=metrics)
+                      scheduler=scheduler.state_dict(), rng=rng, metrics=metrics,
+                      average=None if average is None else average.state_dict())
+
+
+def _averaged_checkpoint(spec: RunSpec, model: nn.Module, average: RunningAverage, step: int) -> Checkpoint:
+    """The weight average as a checkpoint in the shipped form (``averaged.pt``); its metrics say over which steps."""
+    first = spec.train_config.average_from + 1
+    record = {"averaged_steps": {"first": first, "last": step, "count": average.count}}
+    return Checkpoint(model_kind=spec.model_kind, model_config=spec.model_config.to_dict(),
+                      label_map=spec.label_map.to_dict(), train_config=spec.train_config.to_dict(), step=step,
+                      model=average.weights(model), metrics=record)
 
 
 def _restore(paths: RunPaths, model: nn.Module, optimizer: torch.optim.Optimizer,
-             scheduler: torch.optim.lr_scheduler.LambdaLR, device: torch.device) -> _State:
+             scheduler: torch.optim.lr_scheduler.LambdaLR, device: torch.device,
+             average: RunningAverage | None) -> _State:
     ckpt = load_checkpoint(paths.latest, map_location=device)
     model.load_state_dict(ckpt.model)
+    if average is not None and ckpt.average is not None:
+        average.load_state_dict(ckpt.average, model, source=paths.latest)
     if ckpt.optimizer is not None:
         optimizer.load_state_dict(ckpt.optimizer)
     if ckpt.scheduler is not None:
@@ -212,9 +231,10 @@ class _Run:
         self.device = _device(options, ctx)
         self.model, self.optimizer = _build(spec, self.device)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, LRFactor.from_config(cfg, total))
+        self.average = None if cfg.average_from is None else RunningAverage()
         resuming = options.resume and paths.latest.is_file()
         if resuming:
-            self.state = _restore(paths, self.model, self.optimizer, self.scheduler, self.device)
+            self.state = _restore(paths, self.model, self.optimizer, self.scheduler, self.device, self.average)
         else:
             self.state = _State()
             if spec.init is not None:
@@ -248,6 +268,8 @@ class _Run:
             raise TrainingDiverged(f"the training loss became {values['loss']} at step {self.state.step + 1}; "
                                    "try a lower learning rate")
         self.state.step += 1
+        if self.average is not None and self.state.step > cfg.average_from:
+            self.average.update(self.model)
         return values, lr
 
     def record(self, values: dict[str, float], lr: float, seconds: float, final: bool) -> None:
@@ -266,7 +288,7 @@ class _Run:
             self.window, self.window_steps = {}, 0
 
     def checkpoint(self) -> Checkpoint:
-        return _checkpoint(self.spec, self.model, self.optimizer, self.scheduler, self.state)
+        return _checkpoint(self.spec, self.model, self.optimizer, self.scheduler, self.state, self.average)
 
     def validate(self) -> None:
         """Validate on process 0, record the values, and keep the best checkpoint."""
@@ -285,8 +307,11 @@ class _Run:
         barrier(self.ctx)
 
     def save(self) -> None:
-        """Write ``latest.pt`` and the log (process 0)."""
+        """Write ``latest.pt``, ``averaged.pt`` (once it holds a step) and the log (process 0)."""
         if self.ctx.is_main:
+            if self.average is not None and self.average.count > 0:
+                save_checkpoint(self.paths.averaged,
+                                _averaged_checkpoint(self.spec, self.model, self.average, self.state.step))
             save_checkpoint(self.paths.latest, self.checkpoint())
             self.log.write()
         barrier(self.ctx)
@@ -310,10 +335,13 @@ def train(spec: RunSpec, train_data: GraspDataset, val_data: GraspDataset | None
     cfg = spec.train_config
     paths = RunPaths(Path(run_dir))
     step_slots(cfg.batch_size, ctx)
+    total = cfg.total_steps(len(train_data))
+    if cfg.average_from is not None and cfg.average_from >= total:
+        raise UsageError(f"--average-from {cfg.average_from} is not before the run's last step ({total}): "
+                         "nothing would be averaged")
     if ctx.is_main:
         prepare_run_dir(paths, spec, options.resume)
     barrier(ctx)
-    total = cfg.total_steps(len(train_data))
     run = _Run(spec, paths, options, ctx, total, val_data)
     stop = total if options.stop_after is None else min(total, options.stop_after)
     torch_set = GraspTorchDataset(train_data, spec.label_map, spec.model_config.input_mode, cfg.augment)
@@ -333,4 +361,5 @@ def train(spec: RunSpec, train_data: GraspDataset, val_data: GraspDataset | None
     mean_speed = done * cfg.batch_size / (time.perf_counter() - started) if done else 0.0
     return TrainResult(run_dir=paths.root, step=run.state.step, total_steps=total, images_per_s=mean_speed,
                        best_metric=run.state.best_metric, best_step=run.state.best_step,
-                       last_validation=dict(run.state.last_validation))
+                       last_validation=dict(run.state.last_validation),
+                       averaged=paths.averaged if run.average is not None and run.average.count > 0 else None)

@@ -8,6 +8,7 @@ Layout of ``RUN/``::
     curves.png      loss and validation curves
     latest.pt       the newest checkpoint
     best.pt         the checkpoint with the best validation metric
+    averaged.pt     with ``--average-from``: the mean of the weights so far (shipped form)
 """
 
 from __future__ import annotations
@@ -103,6 +104,10 @@ class RunPaths:
     @property
     def best(self) -> Path:
         return self.root / "best.pt"
+
+    @property
+    def averaged(self) -> Path:
+        return self.root / "averaged.pt"
 
 
 def read_spec(paths: RunPaths) -> RunSpec:
