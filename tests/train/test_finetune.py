@@ -248,3 +248,36 @@ def test_the_teacher_averaged_over_mirrors_trains_the_one_pass_head(source_run, 
     assert main(_finetune_args(tiny_vmrd, tmp_path / "alone", source_run / "latest.pt", 1,
                                "--grasp-distill-flips", "h")) == 2
     assert "needs --grasp-distill-weight" in capsys.readouterr().err
+
+
+def test_a_grasp_head_that_sees_depth_starts_as_the_checkpoint_and_learns_its_branch(source_run, tiny_vmrd, tmp_path,
+                                                                                     capsys):
+    """--grasp-depth with --init: the checkpoint's weights, a height branch that starts at zero, then learns."""
+    init = source_run / "latest.pt"
+    before = load_checkpoint(init)
+    start = tmp_path / "start"
+    assert main(_finetune_args(tiny_vmrd, start, init, 1, "--grasp-depth", "--train-only", "grasp-head",
+                               "--lr", "1e-12")) == 0
+    first = load_checkpoint(start / "latest.pt")
+    assert first.model_config["grasp_depth"] is True
+    branch = [k for k in first.model if k.startswith("grasp_head.height.")]
+    assert branch and set(first.model) == set(before.model) | set(branch)
+    for key in before.model:
+        assert torch.allclose(before.model[key].double(), first.model[key].double(), atol=1e-6, rtol=0), key
+    assert float(first.model["grasp_head.height.2.weight"].abs().max()) < 1e-9
+    learnt = tmp_path / "learnt"
+    assert main(_finetune_args(tiny_vmrd, learnt, init, 2, "--grasp-depth", "--train-only", "grasp-head",
+                               "--val-split", "test", "--val-every", "2")) == 0
+    tuned = load_checkpoint(learnt / "latest.pt")
+    assert float(tuned.model["grasp_head.height.2.weight"].abs().max()) > 1e-6
+    for key in before.model:
+        if not key.startswith("grasp_head."):
+            assert torch.equal(before.model[key], tuned.model[key]), key
+    predictions = tmp_path / "p.json"
+    assert main(["eval", "--checkpoint", str(learnt / "latest.pt"), "--data", str(tiny_vmrd), "--format", "vmrd",
+                 "--split", "test", "--predictions", str(predictions), "--json"]) == 0
+    assert "grasp_accuracy" in _json_of(capsys)
+    assert main(_finetune_args(tiny_vmrd, tmp_path / "fcgn", init, 1, "--grasp-depth", "--model", "fcgn")) == 2
+    assert main(_finetune_args(tiny_vmrd, tmp_path / "taught", init, 1, "--grasp-depth",
+                               "--grasp-distill-weight", "1")) == 2
+    assert "teacher's head sees no depth" in capsys.readouterr().err

@@ -20,7 +20,7 @@ _MODEL_FIELDS = {"backbone": "backbone", "input_mode": "input_mode", "depth_enco
                  "min_size": "min_size", "max_size": "max_size", "grasp_rank_weight": "grasp_rank_weight",
                  "rpn_anchor_sizes": "rpn_anchor_sizes", "grasp_anchor_size": "grasp_anchor_size",
                  "grasp_head_channels": "grasp_head_channels", "grasp_distill_weight": "grasp_distill_weight",
-                 "grasp_distill_flips": "grasp_distill_flips"}
+                 "grasp_distill_flips": "grasp_distill_flips", "grasp_depth": "grasp_depth"}
 
 
 def _anchor_sizes(text: str) -> tuple[int, ...]:
@@ -90,6 +90,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--grasp-head-channels", type=int, metavar="N",
                         help="width of the grasp head's residual blocks (synth: 128); with --init a new width "
                              "gives a new grasp head (weights from --seed) on the checkpoint's other layers")
+    parser.add_argument("--grasp-depth", action="store_const", const=True,
+                        help="ROI-GD's grasp head also sees each ROI's height above the table, from the depth "
+                             "image (beyond the paper; the data need depth, and so does the trained model at "
+                             "inference); with --init its new branch starts at zero, so the head starts as the "
+                             "checkpoint's")
     parser.add_argument("--train-only", choices=TRAIN_ONLY,
                         help="train only this part (grasp-head: ROI-GD's or FCGN's grasp head; detector: the RPN "
                              "and object head of ROI-GD or Faster R-CNN, the backbone frozen, so ROI-GD's grasps on "

@@ -139,6 +139,14 @@ class ModelConfig:
             table (from the input's depth channel, which it then needs in
             any input mode) are passed over by ROI-GD, FCGN and the cascade
             (:mod:`roigd.model.reach`). Not used in training.
+        grasp_depth: ``False`` (the paper) or ``True`` (beyond it, ROI-GD
+            only): the grasp head also sees each ROI's height above the table
+            (:func:`roigd.model.transform.height_above_plane` of the input's
+            depth channel, which it then needs in any input mode, pooled on
+            the ROI's S x S grid) through a small branch added to its input
+            (:class:`roigd.model.grasp_head.GraspHead`), in training and at
+            inference. The branch's last layer starts at zero, so a head
+            fine-tuned with it starts from the outputs it had without.
         grasp_test_flips: ``()`` (off, the paper) or some of ``"h"``, ``"v"``,
             ``"hv"`` (mirrors) and ``"t"``, ``"ht"``, ``"vt"``, ``"hvt"``
             (the same, then x and y swapped; need an even
@@ -231,6 +239,7 @@ class ModelConfig:
     grasp_residual_blocks: int = 3
     grasp_head_channels: int | None = None
     grasp_min_height: float | None = None
+    grasp_depth: bool = False
     grasp_test_flips: tuple[str, ...] = ()
     box_test_flips: tuple[str, ...] = ()
     grasp_test_rois: int = 1
@@ -291,8 +300,8 @@ class ModelConfig:
 
     @property
     def needs_depth(self) -> bool:
-        """Whether the input must carry depth (channel 3): ``rgd`` / ``rgbd``, or the reach check."""
-        return self.input_mode != "rgb" or self.grasp_min_height is not None
+        """Whether the input must carry depth (channel 3): ``rgd`` / ``rgbd``, the reach check or ``grasp_depth``."""
+        return self.input_mode != "rgb" or self.grasp_min_height is not None or self.grasp_depth
 
     @property
     def input_channels(self) -> int:

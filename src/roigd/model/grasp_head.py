@@ -3,9 +3,10 @@
 Shape shorthand: R ROIs (FCGN: images), C channels of C4, gh x gw cells,
 k angles, A = gh * gw * k anchors, K grasps kept per ROI.
 
-Input (R, C, gh, gw) pooled ROI features (or the whole C4 map for FCGN);
-output class logits (R, A, 2) (index 1 = graspable) and deltas (R, A, 5),
-anchor order as in :mod:`roigd.model.grasp_coder`.
+Input (R, C, gh, gw) pooled ROI features (or the whole C4 map for FCGN), and
+for ROI-GD with ``grasp_depth`` the ROIs' height maps (R, 1, gh, gw) in
+``roigd.model.transform.HEIGHT_UNIT`` (2 cm) above the table; output class
+logits (R, A, 2) (index 1 = graspable) and deltas (R, A, 5), anchor order as in :mod:`roigd.model.grasp_coder`.
 """
 
 from __future__ import annotations
@@ -19,6 +20,9 @@ from torchvision.models.resnet import BasicBlock, Bottleneck
 
 from roigd.model.grasp_coder import GraspCoder, flatten_head_output
 
+HEIGHT_FEATURES = 16
+"""Channels of the first layer of the height branch (``height_input``)."""
+
 
 class GraspHead(nn.Module):
     """``num_blocks`` residual blocks of width ``channels``, then two 3x3 convolutions.
@@ -29,15 +33,25 @@ class GraspHead(nn.Module):
     block: torchvision's BasicBlock (ResNet-18/34) or Bottleneck (50/101,
         inner width ``channels / 4``), so the head matches its backbone.
     num_angles: k anchors per cell.
+    height_input: also take a height map (R, 1, gh, gw) (``ModelConfig.grasp_depth``):
+        ``height`` maps it through two 1x1 convolutions (1 -> 16 -> channels,
+        ReLU between) and adds it to the blocks' input; its last layer starts
+        at zero, so the head starts as it would be without it.
     """
 
     def __init__(self, in_channels: int, channels: int, block: type[nn.Module], num_blocks: int,
-                 num_angles: int, norm_layer: Callable[[int], nn.Module]) -> None:
+                 num_angles: int, norm_layer: Callable[[int], nn.Module], height_input: bool = False) -> None:
         super().__init__()
         self.reduce: nn.Module = nn.Identity()
         if channels != in_channels:
             self.reduce = nn.Sequential(nn.Conv2d(in_channels, channels, kernel_size=1, bias=False),
                                         norm_layer(channels), nn.ReLU(inplace=True))
+        self.height: nn.Module | None = None
+        if height_input:
+            self.height = nn.Sequential(nn.Conv2d(1, HEIGHT_FEATURES, kernel_size=1), nn.ReLU(inplace=True),
+                                        nn.Conv2d(HEIGHT_FEATURES, channels, kernel_size=1))
+            nn.init.zeros_(self.height[2].weight)
+            nn.init.zeros_(self.height[2].bias)
         if block is Bottleneck:
             blocks = [Bottleneck(channels, channels // Bottleneck.expansion, norm_layer=norm_layer)
                       for _ in range(num_blocks)]
@@ -50,9 +64,19 @@ class GraspHead(nn.Module):
             nn.init.normal_(conv.weight, std=0.01)
             nn.init.zeros_(conv.bias)
 
-    def forward(self, features: Tensor) -> tuple[Tensor, Tensor]:
-        """Class logits (R, A, 2) and deltas (R, A, 5) for features (R, C, gh, gw)."""
-        x = self.blocks(self.reduce(features))
+    def forward(self, features: Tensor, height: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Class logits (R, A, 2) and deltas (R, A, 5) for features (R, C, gh, gw).
+
+        height: (R, 1, gh, gw), needed by a head with ``height_input`` and
+        refused by one without (ValueError).
+        """
+        if (height is None) != (self.height is None):
+            raise ValueError("this grasp head takes a height map" if height is None
+                             else "this grasp head takes no height map")
+        x = self.reduce(features)
+        if self.height is not None:
+            x = x + self.height(height)
+        x = self.blocks(x)
         return flatten_head_output(self.classifier(x), 2), flatten_head_output(self.regressor(x), 5)
 
 

@@ -11,7 +11,9 @@ batch to a multiple of ``size_divisible``) plus:
   ``resolved_mean_std``; depth is standardised per image over its valid pixels
   (zero mean, unit variance) or, with ``depth_encoding="height"``, becomes
   the height above the image's dominant plane (:func:`height_above_plane`);
-  missing pixels become 0.
+  missing pixels become 0. With ``grasp_depth`` one more channel follows,
+  last: the height above the table (:func:`height_above_plane`, whatever the
+  input mode), which ROI-GD splits off for its grasp head before the backbone.
 - targets: ``grasps`` (G, 5) are resized with ``geometry.scale_grasps``
   semantics (torch twin in :mod:`roigd.model.grasp_coder`).
 - outputs: ``grasps`` (N, K, 5) are mapped back to the original image's pixels
@@ -49,24 +51,28 @@ class GraspRCNNTransform(GeneralizedRCNNTransform):
                          size_divisible=config.size_divisible)
         self.input_mode = config.input_mode
         self.encode_depth = height_above_plane if config.depth_encoding == "height" else standardise_depth
+        self.grasp_depth = config.grasp_depth
 
     def normalize(self, image: Tensor) -> Tensor:
         """Network channels of one (C, H, W) image (see the module docstring)."""
         if not image.is_floating_point():
             raise UsageError(f"images must be float tensors in [0, 1], got {image.dtype}")
-        need = 3 if self.input_mode == "rgb" else 4
+        need = 3 if self.input_mode == "rgb" and not self.grasp_depth else 4
         if image.shape[0] < need:
-            raise UsageError(f"input mode {self.input_mode!r} needs {need} channels "
-                             f"(RGB{' + depth' if need == 4 else ''}), got {image.shape[0]}")
+            why = f"input mode {self.input_mode!r}" if self.input_mode != "rgb" else "the grasp head's depth"
+            raise UsageError(f"{why} needs {need} channels (RGB{' + depth' if need == 4 else ''}), "
+                             f"got {image.shape[0]}")
         mean = torch.as_tensor(self.image_mean, dtype=image.dtype, device=image.device)[:, None, None]
         std = torch.as_tensor(self.image_std, dtype=image.dtype, device=image.device)[:, None, None]
         rgb = (image[:3] - mean) / std
         if self.input_mode == "rgb":
-            return rgb
-        depth = self.encode_depth(image[3])[None]
-        if self.input_mode == "rgd":
-            return torch.cat([rgb[:2], depth], dim=0)
-        return torch.cat([rgb, depth], dim=0)
+            channels = [rgb]
+        else:
+            depth = self.encode_depth(image[3])[None]
+            channels = [rgb[:2], depth] if self.input_mode == "rgd" else [rgb, depth]
+        if self.grasp_depth:
+            channels.append(height_above_plane(image[3])[None])
+        return channels[0] if len(channels) == 1 else torch.cat(channels, dim=0)
 
     def resize(self, image: Tensor, target: dict[str, Tensor] | None = None
                ) -> tuple[Tensor, dict[str, Tensor] | None]:

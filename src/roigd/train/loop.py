@@ -344,7 +344,8 @@ def train(spec: RunSpec, train_data: GraspDataset, val_data: GraspDataset | None
     barrier(ctx)
     run = _Run(spec, paths, options, ctx, total, val_data)
     stop = total if options.stop_after is None else min(total, options.stop_after)
-    torch_set = GraspTorchDataset(train_data, spec.label_map, spec.model_config.input_mode, cfg.augment)
+    torch_set = GraspTorchDataset(train_data, spec.label_map, spec.model_config.input_mode, cfg.augment,
+                                  keep_depth=spec.model_config.grasp_depth)
     sampler = StepBatchSampler(len(train_data), cfg.batch_size, cfg.seed, run.state.step, stop, ctx,
                                augment=cfg.augment is not None)
     loader = DataLoader(torch_set, batch_sampler=sampler, collate_fn=collate, num_workers=cfg.workers)

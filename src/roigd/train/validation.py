@@ -57,9 +57,11 @@ class Validator:
         cfg = spec.train_config
         self.data = dataset.subset(spread_ids(dataset.ids, cfg.val_max_images))
         _check_classes(self.data, spec)
-        mode = spec.model_config.input_mode
-        self.loss_set = GraspTorchDataset(self.data, spec.label_map, mode)
-        self.predict_set = GraspTorchDataset(self.data, spec.label_map, mode, with_targets=False)
+        config = spec.model_config
+        mode = config.input_mode
+        self.loss_set = GraspTorchDataset(self.data, spec.label_map, mode, keep_depth=config.grasp_depth)
+        self.predict_set = GraspTorchDataset(self.data, spec.label_map, mode, with_targets=False,
+                                             keep_depth=config.needs_depth)
         self.batch_size = cfg.micro_batch or cfg.batch_size
         self.device = device
         self.scoring = cfg.val_score
