@@ -86,8 +86,10 @@ def test_vmrd_ground_truth_scores_one(tmp_path: Path, capsys: pytest.CaptureFixt
     paired = score_json(capsys, "--data", str(data), "--format", "vmrd", "--predictions", str(preds), "--rank", "pair")
     assert paired["map_grasp_rank"] == "pair" and paired["map_grasp"] == 1.0
     assert result["map_grasp"] == 1.0 and result["map_object"] == 1.0 and result["images"] == 3
-    assert result["per_class"] == {"box": {"ap": 1.0, "ap_grasp": None}, "cup": {"ap": 1.0, "ap_grasp": 1.0},
-                                   "mug": {"ap": 1.0, "ap_grasp": 1.0}}
+    assert result["per_class"] == {
+        "box": {"ap": 1.0, "ap_grasp": None, "found": 0, "found_grasp_accuracy": None},
+        "cup": {"ap": 1.0, "ap_grasp": 1.0, "found": 1, "found_grasp_accuracy": 1.0},
+        "mug": {"ap": 1.0, "ap_grasp": 1.0, "found": 2, "found_grasp_accuracy": 1.0}}
     split = score_json(capsys, "--data", str(data), "--format", "vmrd", "--predictions", str(preds),
                        "--split", "test")
     assert split["images"] == 2 and sorted(split["per_image"]) == ["00001", "00002"]

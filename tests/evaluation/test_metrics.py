@@ -309,6 +309,8 @@ def test_found_grasp_accuracy_counts_found_graspable_objects_only() -> None:
     result = evaluate_detections(d, t, n_classes=3)
     assert result.n_found == 3
     assert result.found_grasp_accuracy == pytest.approx(1 / 3)
+    assert result.n_found_class[[MUG, CUP, BOWL]].tolist() == [2, 1, 0]
+    assert result.n_found_right[[MUG, CUP, BOWL]].tolist() == [1, 0, 0]
     assert np.isnan(evaluate_detections(dets([]), t, n_classes=3).found_grasp_accuracy)
 
 

@@ -99,8 +99,9 @@ def test_scene_ground_truth_scores_one_and_no_grasp_class_is_null() -> None:
                             "per_class", "per_image", "images"]
     assert result["map_grasp"] == 1.0 and result["map_object"] == 1.0 and result["grasp_accuracy"] == 1.0
     assert result["found_grasp_accuracy"] == 1.0
-    assert result["per_class"]["mug"] == {"ap": 1.0, "ap_grasp": 1.0}
+    assert result["per_class"]["mug"] == {"ap": 1.0, "ap_grasp": 1.0, "found": 2, "found_grasp_accuracy": 1.0}
     assert result["per_class"]["box"]["ap"] == 1.0 and np.isnan(result["per_class"]["box"]["ap_grasp"])
+    assert result["per_class"]["box"]["found"] == 0 and np.isnan(result["per_class"]["box"]["found_grasp_accuracy"])
     assert result["per_image"] == {"s0": True, "s1": True} and result["images"] == 2
 
 

@@ -59,8 +59,10 @@ def format_result(result: ScoreResult) -> str:
     """Human-readable tables: headline numbers, then AP per class (multi-object)."""
     text = format_table(["metric", "value", "of"], _headline_rows(result))
     if result.multi_object and result.per_class:
-        rows = [[name, c.ap, c.ap_grasp, c.n_gt, c.n_gt_grasp] for name, c in result.per_class.items()]
-        text += "\n\n" + format_table(["class", "AP", "AP with grasp", "objects", "with grasps"], rows)
+        rows = [[name, c.ap, c.ap_grasp, c.n_gt, c.n_gt_grasp, c.found, c.found_grasp_accuracy]
+                for name, c in result.per_class.items()]
+        text += "\n\n" + format_table(["class", "AP", "AP with grasp", "objects", "with grasps", "found",
+                                         "top grasp right"], rows)
     return text
 
 

@@ -368,7 +368,8 @@ class DetectionEvaluation:
     found_grasp_accuracy: of the objects with grasps that a detection found
     (its first detection in mAP with grasp's order), the share whose top-1 grasp is right: the grasps'
     part of mAP with grasp, apart from the detector's; NaN if none was found.
-    n_found: the number of such objects.
+    n_found: the number of such objects; n_found_class, n_found_right: (C,)
+    the same per class, and how many of them have a right top-1 grasp.
     """
 
     ap: np.ndarray
@@ -379,6 +380,8 @@ class DetectionEvaluation:
     map_grasp: float
     found_grasp_accuracy: float = float("nan")
     n_found: int = 0
+    n_found_class: np.ndarray | None = None
+    n_found_right: np.ndarray | None = None
 
 
 def _nanmean(values: np.ndarray) -> float:
@@ -435,7 +438,11 @@ def summarize_judgement(dets: Detections, truth: GroundTruth, judged: Judgement,
         ap_grasp[c] = average_precision(judged.grasp_scores[kept], judged.grasp_tp[kept], int(n_gt_grasp[c]))
     found = counted(np.nonzero(judged.grasp_first & judged.grasp_counted)[0])
     n_found = int(found.size)
+    right = judged.grasp_tp[found].astype(np.float64)
     return DetectionEvaluation(ap=ap, ap_grasp=ap_grasp, n_gt=n_gt, n_gt_grasp=n_gt_grasp,
                                map_object=_nanmean(ap), map_grasp=_nanmean(ap_grasp),
-                               found_grasp_accuracy=float(judged.grasp_tp[found].mean()) if n_found else float("nan"),
-                               n_found=n_found)
+                               found_grasp_accuracy=float(right.mean()) if n_found else float("nan"),
+                               n_found=n_found,
+                               n_found_class=np.bincount(labels[found], minlength=n_classes).astype(np.int64),
+                               n_found_right=np.bincount(labels[found], weights=right,
+                                                         minlength=n_classes).astype(np.int64))

@@ -25,7 +25,8 @@ out of ``grasp_accuracy`` and ``per_image`` (``images`` still counts them).
 mAP follows :mod:`roigd.evaluation.metrics`; images without predictions leave
 all their objects unmatched. ``per_class`` lists the classes with ground truth
 (the ones averaged); ``ap_grasp`` is NaN (null in JSON) for a class none of
-whose objects has a grasp.
+whose objects has a grasp; ``found`` and ``found_grasp_accuracy`` are the
+class's part of ``found_grasp_accuracy`` (NaN when none was found).
 
 Predictions for images of the data set outside ``split_ids`` are ignored; an
 image id the data set does not have at all is a DataError.
@@ -63,12 +64,20 @@ from roigd.records import Annotation
 
 @dataclass(frozen=True)
 class ClassScore:
-    """AP of one class; ``n_gt`` objects, ``n_gt_grasp`` of them with grasps."""
+    """AP of one class; ``n_gt`` objects, ``n_gt_grasp`` of them with grasps; ``found`` of those found
+    (as ``found_grasp_accuracy`` counts them), ``found_right`` of those with a right top-1 grasp."""
 
     ap: float
     ap_grasp: float
     n_gt: int
     n_gt_grasp: int
+    found: int = 0
+    found_right: int = 0
+
+    @property
+    def found_grasp_accuracy(self) -> float:
+        """The class's share of found objects with a right top-1 grasp; NaN if none was found."""
+        return self.found_right / self.found if self.found else float("nan")
 
 
 @dataclass(frozen=True)
@@ -113,7 +122,9 @@ class ScoreResult:
             out["map_object"] = self.map_object
             out["map_grasp_rank"] = self.rank
             out["found_grasp_accuracy"] = self.found_grasp_accuracy
-            out["per_class"] = {name: {"ap": c.ap, "ap_grasp": c.ap_grasp} for name, c in self.per_class.items()}
+            out["per_class"] = {name: {"ap": c.ap, "ap_grasp": c.ap_grasp, "found": c.found,
+                                       "found_grasp_accuracy": c.found_grasp_accuracy}
+                                for name, c in self.per_class.items()}
             if self.affiliation is not None:
                 out["affiliation"] = self.affiliation.to_dict()
         out["per_image"] = dict(self.per_image)
@@ -224,7 +235,8 @@ def _object_scores(annotations: Sequence[Annotation], ids: Sequence[str],
     dets, truth, class_ids = _objects(annotations, ids, predictions, source)
     result = evaluate_detections(dets, truth, n_classes=len(class_ids), rank=rank)
     per_class = {name: ClassScore(ap=float(result.ap[c]), ap_grasp=float(result.ap_grasp[c]),
-                                  n_gt=int(result.n_gt[c]), n_gt_grasp=int(result.n_gt_grasp[c]))
+                                  n_gt=int(result.n_gt[c]), n_gt_grasp=int(result.n_gt_grasp[c]),
+                                  found=int(result.n_found_class[c]), found_right=int(result.n_found_right[c]))
                  for name, c in sorted(class_ids.items()) if result.n_gt[c] > 0}
     return {"map_grasp": result.map_grasp, "map_object": result.map_object, "per_class": per_class,
             "found_grasp_accuracy": result.found_grasp_accuracy, "found": result.n_found}
