@@ -281,3 +281,18 @@ def test_a_grasp_head_that_sees_depth_starts_as_the_checkpoint_and_learns_its_br
     assert main(_finetune_args(tiny_vmrd, tmp_path / "taught", init, 1, "--grasp-depth",
                                "--grasp-distill-weight", "1")) == 2
     assert "teacher's head sees no depth" in capsys.readouterr().err
+
+
+def test_the_height_branch_may_learn_faster_than_the_rest(source_run, tiny_vmrd, tmp_path):
+    """--height-lr-factor F: on the first step the zero-started branch moves F times as far, the rest alike."""
+    init = source_run / "latest.pt"
+    moved = {}
+    for factor in ("1", "10"):
+        out = tmp_path / f"x{factor}"
+        assert main(_finetune_args(tiny_vmrd, out, init, 1, "--grasp-depth", "--train-only", "grasp-head",
+                                   "--height-lr-factor", factor)) == 0
+        moved[factor] = load_checkpoint(out / "latest.pt").model
+    last = "grasp_head.height.2.weight"
+    assert float(moved["1"][last].abs().max()) > 0
+    torch.testing.assert_close(moved["10"][last], 10 * moved["1"][last], rtol=1e-4, atol=1e-9)
+    torch.testing.assert_close(moved["10"]["grasp_head.classifier.weight"], moved["1"]["grasp_head.classifier.weight"])

@@ -59,6 +59,9 @@ class TrainConfig:
         the steps ``average_from + 1`` to the last (0: every step of the run;
         None: off), written to the run's ``averaged.pt`` (see
         :mod:`roigd.train.running_average`); must be before the last step.
+    height_lr_factor: the learning rate of ROI-GD's grasp-head height branch
+        (``ModelConfig.grasp_depth``, which starts at zero) is ``lr`` times
+        this (its parameters form a second SGD group; 1: as the rest).
     augment: the augmentations (None: none).
     """
 
@@ -86,6 +89,7 @@ class TrainConfig:
     agnostic_labels: bool = False
     train_only: str | None = None
     average_from: int | None = None
+    height_lr_factor: float = 1.0
     augment: AugmentConfig | None = field(default_factory=AugmentConfig)
 
     def __post_init__(self) -> None:
@@ -105,6 +109,8 @@ class TrainConfig:
         if self.train_only is not None and self.train_only not in TRAIN_ONLY:
             raise UsageError(f"train config: train_only must be one of {', '.join(TRAIN_ONLY)} or None, "
                              f"got {self.train_only!r}")
+        if not self.height_lr_factor > 0:
+            raise UsageError(f"train config: height_lr_factor must be > 0, got {self.height_lr_factor}")
         if self.average_from is not None and int(self.average_from) < 0:
             raise UsageError(f"train config: average_from must be >= 0, got {self.average_from}")
         if self.epochs is not None and self.epochs <= 0:
