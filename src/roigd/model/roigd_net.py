@@ -53,13 +53,7 @@ from torchvision.ops import roi_align
 from roigd.errors import RoigdError
 from roigd.model.backbone import norm_layer_factory
 from roigd.model.config import ModelConfig
-from roigd.model.detector import (
-    FEATURE_NAME,
-    Detections,
-    build_detector_parts,
-    check_targets,
-    detect_objects,
-)
+from roigd.model.detector import FEATURE_NAME, Detections, build_detector_parts, check_targets, detect_objects
 from roigd.model.distill import distillation_loss, frozen_teacher
 from roigd.model.grasp_coder import GraspCoder
 from roigd.model.grasp_head import GraspHead, calibrate_scores, decode_top_grasps
