@@ -24,8 +24,10 @@ def shared_data() -> Path:
     return shared_data_dir()
 
 
-def write_tiny_checkpoint(path: Path, names: tuple[str, ...] = ("ball", "mug"), input_mode: str = "rgb") -> Path:
-    """Save an untrained ROI-GD at 64-96 px that keeps every detection (score threshold 0)."""
+def write_tiny_checkpoint(path: Path, names: tuple[str, ...] = ("ball", "mug"), input_mode: str = "rgb",
+                          **changes) -> Path:
+    """Save an untrained ROI-GD at 64-96 px that keeps every detection (score threshold 0); ``changes``: other
+    ModelConfig fields."""
     import torch
 
     from roigd.data.torch_dataset import LabelMap
@@ -37,7 +39,7 @@ def write_tiny_checkpoint(path: Path, names: tuple[str, ...] = ("ball", "mug"), 
     config = ModelConfig(backbone="resnet18", weights=None, norm_layer="gn", min_size=64, max_size=96,
                          object_head="light", light_channels=16, light_representation=32, input_mode=input_mode,
                          rpn_anchor_sizes=(16, 32), rpn_pre_nms_top_n_test=40, rpn_post_nms_top_n_test=8,
-                         detections_per_img=5, box_score_thresh=0.0)
+                         detections_per_img=5, box_score_thresh=0.0, **changes)
     model = build_model("roigd", len(names), config)
     save_checkpoint(path, Checkpoint(model_kind="roigd", model_config=config.to_dict(),
                                      label_map=LabelMap(tuple(names)).to_dict(), step=0, model=model.state_dict()))

@@ -75,6 +75,11 @@ def test_depth_models_need_depth(tiny_checkpoint, tmp_path):
     depth = np.full((32, 32), 0.7, np.float32)
     depth[:4] = np.nan
     _check(det(np.zeros((32, 32, 3), np.uint8), depth=depth), 32, 32)
+    seeing = Detector.load(tiny_checkpoint(tmp_path / "seeing.pt", grasp_depth=True))
+    assert seeing.needs_depth
+    with pytest.raises(UsageError, match=r"grasp head sees depth \(grasp_depth\): it needs a depth image"):
+        seeing(np.zeros((32, 32, 3), np.uint8))
+    _check(seeing(np.zeros((32, 32, 3), np.uint8), depth=depth), 32, 32)
 
 
 def test_the_reach_check_needs_depth_and_passes_low_grasps_over(tiny_checkpoint, tmp_path):

@@ -60,7 +60,7 @@ def test_the_reach_check_without_depth_names_the_image(small_set, tmp_path, tiny
     assert main(["eval", "--checkpoint", str(ckpt), "--data", str(data), "--format", "vmrd", "--split", "all",
                  "--min-grasp-height", "0.006"]) == 2
     err = capsys.readouterr().err
-    assert "the reach check needs depth; none found" in err and err.count("\n") == 1
+    assert "the reach check (or a grasp head that sees depth) needs depth; none found" in err and err.count("\n") == 1
     assert main(["eval", "--checkpoint", str(ckpt), "--data", str(data), "--format", "vmrd",
                  "--min-grasp-height", "0.5"]) == 2
     assert "grasp_min_height must be in (0, 0.1]" in capsys.readouterr().err
