@@ -338,9 +338,7 @@ class Detector:
         metres = None if depth is None else as_depth(depth, rgb)
         mode = self.loaded.config.input_mode
         if self.needs_depth and metres is None:
-            why = (f"input mode is {mode!r}" if mode != "rgb" else "grasp head sees depth (grasp_depth)"
-                   if self.loaded.config.grasp_depth else "reach check (min_grasp_height) is on")
-            raise UsageError(f"this model's {why}: it needs a depth image "
+            raise UsageError(f"this model's {self.loaded.config.depth_use}: it needs a depth image "
                              "(depth=... in Python, --depth on the command line)")
         tensor = compose_input(rgb, metres, mode, keep_depth=self.needs_depth).to(self.device)
         output = self.loaded.model([tensor])[0]

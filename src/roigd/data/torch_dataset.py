@@ -108,6 +108,11 @@ class ItemKey:
     seed: tuple[int, ...] | None = None
 
 
+def _depth_user(mode: str) -> str:
+    """Who needs an image's depth, for errors: the input mode, or for RGB input ``keep_depth``'s users."""
+    return f"input mode {mode!r}" if mode != "rgb" else "the reach check (or a grasp head that sees depth)"
+
+
 def compose_input(image: np.ndarray, depth: np.ndarray | None, mode: str, keep_depth: bool = False) -> torch.Tensor:
     """The model input from uint8 RGB (H, W, 3) and depth (H, W) metres.
 
@@ -121,8 +126,7 @@ def compose_input(image: np.ndarray, depth: np.ndarray | None, mode: str, keep_d
     if mode == "rgb" and not keep_depth:
         return rgb
     if depth is None:
-        why = f"input mode {mode!r}" if mode != "rgb" else "the reach check or the grasp head's depth (keep_depth)"
-        raise ValueError(f"{why} needs depth, and this image has none")
+        raise ValueError(f"{_depth_user(mode)} needs depth, and this image has none")
     d = np.nan_to_num(np.asarray(depth, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
     d_t = torch.from_numpy(np.clip(d, 0.0, None))[None]
     return torch.cat([rgb, d_t], dim=0)
@@ -200,9 +204,7 @@ class GraspTorchDataset(Dataset):
         if self.augment_config is not None and item.seed is not None:
             scene = augment(scene, np.random.default_rng(list(item.seed)), self.augment_config)
         if (self.input_mode != "rgb" or self.keep_depth) and scene.depth is None:
-            need = (f"input mode {self.input_mode!r}" if self.input_mode != "rgb"
-                    else "the reach check (or a grasp head that sees depth)")
-            raise DataError(sample.path or sample.image_id, f"{need} needs depth; none found")
+            raise DataError(sample.path or sample.image_id, f"{_depth_user(self.input_mode)} needs depth; none found")
         image = compose_input(scene.image, scene.depth, self.input_mode, self.keep_depth)
         if not self.with_targets:
             return image, {}

@@ -299,9 +299,21 @@ class ModelConfig:
             raise UsageError("model config: image_mean and image_std need 3 values (R, G, B)")
 
     @property
+    def depth_use(self) -> str | None:
+        """What needs the input's depth channel (3), in words: the input mode (``rgd`` / ``rgbd``), ``grasp_depth``
+        or the reach check; None when nothing does."""
+        if self.input_mode != "rgb":
+            return f"input mode is {self.input_mode!r}"
+        if self.grasp_depth:
+            return "grasp head sees depth (grasp_depth)"
+        if self.grasp_min_height is not None:
+            return "reach check (min_grasp_height) is on"
+        return None
+
+    @property
     def needs_depth(self) -> bool:
-        """Whether the input must carry depth (channel 3): ``rgd`` / ``rgbd``, the reach check or ``grasp_depth``."""
-        return self.input_mode != "rgb" or self.grasp_min_height is not None or self.grasp_depth
+        """Whether the input must carry depth (channel 3): see :attr:`depth_use`."""
+        return self.depth_use is not None
 
     @property
     def input_channels(self) -> int:

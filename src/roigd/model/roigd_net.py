@@ -127,8 +127,9 @@ class ROIGD(GeneralizedRCNN):
         if pos.numel() == 0:
             pos = torch.zeros(1, dtype=torch.long, device=pooled.device)
             rois = torch.cat(proposals)[:1]
-        class_logits, deltas = self.grasp_head(
-            pooled[pos], self._pooled_height(heights, split_per_image(rois, pos, proposals), image_sizes, None))
+        height = None if heights is None else self._pooled_height(
+            heights, split_per_image(rois, pos, proposals), image_sizes, None)
+        class_logits, deltas = self.grasp_head(pooled[pos], height)
         grasp_targets = assign_grasp_targets(self.coder, rois, self.grid, grasps, pair_roi,
                                              self.config.positive_angle,
                                              self.config.grasp_ignore_near, self.config.grasp_positive_iou)
