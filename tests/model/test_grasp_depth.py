@@ -7,7 +7,7 @@ import torch
 
 from roigd.errors import UsageError
 from roigd.model.factory import build_model
-from roigd.model.roigd_net import HEIGHT_NAME, split_height
+from roigd.model.grasp_inputs import HEIGHT_NAME, GraspInputs, split_height
 from roigd.model.test_flips import flip_boxes, flip_images
 from roigd.model.transform import HEIGHT_UNIT, GraspRCNNTransform
 
@@ -85,12 +85,12 @@ def test_the_height_pooled_in_a_view_is_the_view_of_the_height_pooled(make_confi
     y, x = torch.meshgrid(torch.arange(96.0), torch.arange(128.0), indexing="ij")
     maps = (0.5 + 0.5 * torch.sin(x / 20) * torch.cos(y / 25) + x / 400)[None, None]  # <= 0.03 per pixel
     heights = split_height(_image_list(maps), True)[1]
+    extra = GraspInputs(heights, None, None, seeing.grid, seeing.config.roi_sampling_ratio)
     rois = [torch.tensor([[10.0, 20.0, 70.0, 50.0], [30.0, 5.0, 60.0, 90.0]])]
     size = [(96, 128)]
-    plain = seeing._pooled_height(heights, rois, size, None)
-    viewed = seeing._pooled_height(heights, rois, size, flip)
-    direct = seeing._pool_height({HEIGHT_NAME: flip_images(maps, flip)}, [flip_boxes(rois[0], flip, 96, 128)],
-                                 size)
+    plain = extra.pooled(rois, size, None)["height"]
+    viewed = extra.pooled(rois, size, flip)["height"]
+    direct = extra.pool_height({HEIGHT_NAME: flip_images(maps, flip)}, [flip_boxes(rois[0], flip, 96, 128)], size)
     torch.testing.assert_close(viewed, direct)
     # the grid of the mirrored ROI, mirrored back, is the ROI's own grid (to the pixel that the continuous
     # box mirror x -> W - x and the pixel mirror i -> W - 1 - i differ by)

@@ -23,6 +23,11 @@ def test_train_config_round_trips_and_validates():
             TrainConfig(**bad)
     with pytest.raises(UsageError, match="unknown field"):
         TrainConfig.from_dict({"lr": 0.1, "colour": "red"})
+    older = {**TrainConfig().to_dict(), "height_lr_factor": 10.0}  # a run of session 35
+    del older["branch_lr_factor"]
+    assert TrainConfig.from_dict(older).branch_lr_factor == 10.0
+    with pytest.raises(UsageError, match="branch_lr_factor must be > 0"):
+        TrainConfig(branch_lr_factor=0.0)
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))

@@ -15,12 +15,13 @@ _TRAIN_FIELDS = {"steps": "steps", "epochs": "epochs", "batch_size": "batch_size
                  "lr": "lr", "seed": "seed", "workers": "workers", "val_every": "val_every",
                  "val_max_images": "val_max_images", "checkpoint_every": "checkpoint_every",
                  "log_every": "log_every", "warmup_steps": "warmup_steps", "train_only": "train_only",
-                 "average_from": "average_from", "height_lr_factor": "height_lr_factor"}
+                 "average_from": "average_from", "branch_lr_factor": "branch_lr_factor"}
 _MODEL_FIELDS = {"backbone": "backbone", "input_mode": "input_mode", "depth_encoding": "depth_encoding",
                  "min_size": "min_size", "max_size": "max_size", "grasp_rank_weight": "grasp_rank_weight",
                  "rpn_anchor_sizes": "rpn_anchor_sizes", "grasp_anchor_size": "grasp_anchor_size",
                  "grasp_head_channels": "grasp_head_channels", "grasp_distill_weight": "grasp_distill_weight",
-                 "grasp_distill_flips": "grasp_distill_flips", "grasp_depth": "grasp_depth"}
+                 "grasp_distill_flips": "grasp_distill_flips", "grasp_depth": "grasp_depth",
+                 "grasp_fine": "grasp_fine"}
 
 
 def _anchor_sizes(text: str) -> tuple[int, ...]:
@@ -95,9 +96,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "image (beyond the paper; the data need depth, and so does the trained model at "
                              "inference); with --init its new branch starts at zero, so the head starts as the "
                              "checkpoint's")
-    parser.add_argument("--height-lr-factor", type=float, metavar="F",
-                        help="with --grasp-depth: the height branch (which starts at zero) learns at F x --lr "
-                             "(default 1)")
+    parser.add_argument("--grasp-fine", action="store_const", const=True,
+                        help="ROI-GD's grasp head also sees each ROI's stride-8 backbone features (beyond the "
+                             "paper; finer than C4's stride 16); with --init its new branch starts at zero, so the "
+                             "head starts as the checkpoint's")
+    parser.add_argument("--branch-lr-factor", "--height-lr-factor", type=float, metavar="F",
+                        dest="branch_lr_factor",
+                        help="with --grasp-depth or --grasp-fine: the new branches (which start at zero) learn at "
+                             "F x --lr (default 1)")
     parser.add_argument("--train-only", choices=TRAIN_ONLY,
                         help="train only this part (grasp-head: ROI-GD's or FCGN's grasp head; detector: the RPN "
                              "and object head of ROI-GD or Faster R-CNN, the backbone frozen, so ROI-GD's grasps on "

@@ -51,13 +51,19 @@ GN_GROUPS = 32
 
 @dataclass
 class BackboneParts:
-    """The pieces of one backbone: C4 body, C5 stage, channel counts, grasp-head block type."""
+    """The pieces of one backbone: C4 body, C5 stage, channel counts, grasp-head block type.
+
+    fine_index: the position in ``body`` of the module whose output is the
+    stride-8 map (``fine_channels`` channels) that ``grasp_fine`` pools.
+    """
 
     body: nn.Sequential
     res5: nn.Sequential
     c4_channels: int
     c5_channels: int
     block: type[nn.Module]
+    fine_index: int
+    fine_channels: int
 
 
 def norm_layer_factory(kind: str, bn_eps: float = 1e-5) -> Callable[[int], nn.Module]:
@@ -97,7 +103,8 @@ def build_efficientnet_lite0(config: ModelConfig, load_weights: bool = True) -> 
     _freeze(stages, config, net.stem._conv_stem)
     res5 = nn.Sequential(*net.stages[efficientnet.C4_STAGES:], net.head)
     return BackboneParts(body=nn.Sequential(*stages), res5=res5, c4_channels=efficientnet.C4_CHANNELS,
-                         c5_channels=efficientnet.C5_CHANNELS, block=BasicBlock)
+                         c5_channels=efficientnet.C5_CHANNELS, block=BasicBlock,
+                         fine_index=efficientnet.FINE_STAGE, fine_channels=efficientnet.FINE_CHANNELS)
 
 
 def build_resnet(config: ModelConfig, load_weights: bool = True) -> BackboneParts:
@@ -118,7 +125,8 @@ def build_resnet(config: ModelConfig, load_weights: bool = True) -> BackbonePart
     block = BasicBlock if config.backbone in ("resnet18", "resnet34") else Bottleneck
     c4 = 256 * block.expansion
     return BackboneParts(body=nn.Sequential(*stages), res5=resnet.layer4,
-                         c4_channels=c4, c5_channels=2 * c4, block=block)
+                         c4_channels=c4, c5_channels=2 * c4, block=block,
+                         fine_index=2, fine_channels=c4 // 2)  # layer2: stride 8
 
 
 def _load_weights(config: ModelConfig) -> dict[str, torch.Tensor]:

@@ -147,6 +147,13 @@ class ModelConfig:
             (:class:`roigd.model.grasp_head.GraspHead`), in training and at
             inference. The branch's last layer starts at zero, so a head
             fine-tuned with it starts from the outputs it had without.
+        grasp_fine: ``False`` (the paper) or ``True`` (beyond it, ROI-GD
+            only): the grasp head also sees each ROI's stride-8 backbone
+            features (EfficientNet-Lite0's stage 3, a ResNet's ``layer2``),
+            RoIAligned on a 2S x 2S grid, through a branch (3x3 stride-2
+            convolution, ReLU, 1x1 convolution starting at zero) added to its
+            input (:class:`roigd.model.grasp_head.GraspHead`): details of a
+            few pixels that C4 (stride 16) blurs. Needs no depth.
         grasp_test_flips: ``()`` (off, the paper) or some of ``"h"``, ``"v"``,
             ``"hv"`` (mirrors) and ``"t"``, ``"ht"``, ``"vt"``, ``"hvt"``
             (the same, then x and y swapped; need an even
@@ -240,6 +247,7 @@ class ModelConfig:
     grasp_head_channels: int | None = None
     grasp_min_height: float | None = None
     grasp_depth: bool = False
+    grasp_fine: bool = False
     grasp_test_flips: tuple[str, ...] = ()
     box_test_flips: tuple[str, ...] = ()
     grasp_test_rois: int = 1

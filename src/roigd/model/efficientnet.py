@@ -61,6 +61,9 @@ LITE0_STAGES = (
 STEM_CHANNELS = 32
 C4_STAGES = 5
 """Stages 1-5 end at stride 16 (the backbone body); 6-7 form ``res5``."""
+FINE_STAGE = 3
+"""The body's stage 3 (after the stem, position 3 in the body) ends at stride 8 (``grasp_fine``)."""
+FINE_CHANNELS = 40
 
 
 def same_pad(x: Tensor, kernel: int, stride: int) -> Tensor:

@@ -52,4 +52,6 @@ def build_model(kind: str, num_classes: int, config: ModelConfig | None = None,
         raise UsageError(f"model {kind!r} needs at least one foreground class, got {num_classes}")
     if config.grasp_depth and kind != "roigd":
         raise UsageError(f"the grasp head's depth input (--grasp-depth) is ROI-GD's; this is a {kind} network")
+    if config.grasp_fine and kind != "roigd":
+        raise UsageError(f"the grasp head's stride-8 input (--grasp-fine) is ROI-GD's; this is a {kind} network")
     return _BUILDERS[kind](num_classes, config, load_weights).to(memory_format=torch.channels_last)

@@ -5,7 +5,8 @@ k angles, A = gh * gw * k anchors, K grasps kept per ROI.
 
 Input (R, C, gh, gw) pooled ROI features (or the whole C4 map for FCGN), and
 for ROI-GD with ``grasp_depth`` the ROIs' height maps (R, 1, gh, gw) in
-``roigd.model.transform.HEIGHT_UNIT`` (2 cm) above the table; output class
+``roigd.model.transform.HEIGHT_UNIT`` (2 cm) above the table, with
+``grasp_fine`` their stride-8 features (R, Cf, 2 gh, 2 gw); output class
 logits (R, A, 2) (index 1 = graspable) and deltas (R, A, 5), anchor order as in :mod:`roigd.model.grasp_coder`.
 """
 
@@ -37,10 +38,15 @@ class GraspHead(nn.Module):
         ``height`` maps it through two 1x1 convolutions (1 -> 16 -> channels,
         ReLU between) and adds it to the blocks' input; its last layer starts
         at zero, so the head starts as it would be without it.
+    fine_channels: > 0: also take stride-8 features (R, fine_channels, 2 gh, 2 gw)
+        (``ModelConfig.grasp_fine``): ``fine`` maps them through a 3x3
+        stride-2 convolution to ``channels``, ReLU and a 1x1 convolution that
+        starts at zero, and adds them to the blocks' input as ``height``.
     """
 
     def __init__(self, in_channels: int, channels: int, block: type[nn.Module], num_blocks: int,
-                 num_angles: int, norm_layer: Callable[[int], nn.Module], height_input: bool = False) -> None:
+                 num_angles: int, norm_layer: Callable[[int], nn.Module], height_input: bool = False,
+                 fine_channels: int = 0) -> None:
         super().__init__()
         self.reduce: nn.Module = nn.Identity()
         if channels != in_channels:
@@ -52,6 +58,12 @@ class GraspHead(nn.Module):
                                         nn.Conv2d(HEIGHT_FEATURES, channels, kernel_size=1))
             nn.init.zeros_(self.height[2].weight)
             nn.init.zeros_(self.height[2].bias)
+        self.fine: nn.Module | None = None
+        if fine_channels > 0:
+            self.fine = nn.Sequential(nn.Conv2d(fine_channels, channels, kernel_size=3, stride=2, padding=1),
+                                      nn.ReLU(inplace=True), nn.Conv2d(channels, channels, kernel_size=1))
+            nn.init.zeros_(self.fine[2].weight)
+            nn.init.zeros_(self.fine[2].bias)
         if block is Bottleneck:
             blocks = [Bottleneck(channels, channels // Bottleneck.expansion, norm_layer=norm_layer)
                       for _ in range(num_blocks)]
@@ -64,18 +76,24 @@ class GraspHead(nn.Module):
             nn.init.normal_(conv.weight, std=0.01)
             nn.init.zeros_(conv.bias)
 
-    def forward(self, features: Tensor, height: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    def forward(self, features: Tensor, height: Tensor | None = None,
+                fine: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Class logits (R, A, 2) and deltas (R, A, 5) for features (R, C, gh, gw).
 
         height: (R, 1, gh, gw), needed by a head with ``height_input`` and
-        refused by one without (ValueError).
+        refused by one without (ValueError); fine: (R, Cf, 2 gh, 2 gw), the
+        same for ``fine_channels``.
         """
-        if (height is None) != (self.height is None):
-            raise ValueError("this grasp head takes a height map" if height is None
-                             else "this grasp head takes no height map")
+        for article, name, given, branch in (("a ", "height map", height, self.height),
+                                             ("", "stride-8 features", fine, self.fine)):
+            if (given is None) != (branch is None):
+                raise ValueError(f"this grasp head takes {article}{name}" if given is None
+                                 else f"this grasp head takes no {name}")
         x = self.reduce(features)
         if self.height is not None:
             x = x + self.height(height)
+        if self.fine is not None:
+            x = x + self.fine(fine)
         x = self.blocks(x)
         return flatten_head_output(self.classifier(x), 2), flatten_head_output(self.regressor(x), 5)
 

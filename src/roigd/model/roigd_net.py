@@ -19,7 +19,9 @@ Interface (torchvision's): ``model(images, targets)``.
   metres as channel 3 for ``rgd`` / ``rgbd``, for the reach check,
   ``grasp_min_height``: :mod:`roigd.model.reach`, and for ``grasp_depth``,
   where the grasp head also sees each ROI's height above the table, pooled
-  on its grid from the transform's last channel), any size.
+  on its grid from the transform's last channel), any size. With
+  ``grasp_fine`` the grasp head also sees each ROI's stride-8 backbone
+  features (:mod:`roigd.model.grasp_inputs`).
 - targets (training): per image ``boxes`` (N, 4) x1y1x2y2 px, ``labels`` (N,)
   int64 in 1..num_classes, ``grasps`` (G, 5) in :mod:`roigd.geometry`'s
   convention, ``grasp_owner`` (G,) int64 positions in ``boxes``.
@@ -46,9 +48,7 @@ from functools import partial
 import torch
 from torch import Tensor
 from torchvision.models.detection.generalized_rcnn import GeneralizedRCNN
-from torchvision.models.detection.image_list import ImageList
 from torchvision.models.detection.roi_heads import fastrcnn_loss
-from torchvision.ops import roi_align
 
 from roigd.errors import RoigdError
 from roigd.model.backbone import norm_layer_factory
@@ -57,13 +57,11 @@ from roigd.model.detector import FEATURE_NAME, Detections, build_detector_parts,
 from roigd.model.distill import distillation_loss, frozen_teacher
 from roigd.model.grasp_coder import GraspCoder
 from roigd.model.grasp_head import GraspHead, calibrate_scores, decode_top_grasps
+from roigd.model.grasp_inputs import FINE_NAME, GraspInputs, backbone_maps, split_height
 from roigd.model.grasp_targets import assign_grasp_targets, grasp_losses
 from roigd.model.reach import candidates_per_object, reach_checked
 from roigd.model.roi_votes import vote_rois, voted_logits
 from roigd.model.test_flips import MirrorViews, flip_averaged, unflip_head_output
-
-HEIGHT_NAME = "height"
-"""The name the height maps go by in a pooler's feature dict (``grasp_depth``)."""
 
 
 class ROIGD(GeneralizedRCNN):
@@ -77,9 +75,12 @@ class ROIGD(GeneralizedRCNN):
         self.num_classes = num_classes
         self.config = config
         c4 = parts.backbone_parts.c4_channels
+        fine = parts.backbone_parts.fine_channels if config.grasp_fine else 0
         self.grasp_head = GraspHead(c4, config.grasp_width(c4), parts.backbone_parts.block,
                                     config.grasp_residual_blocks, config.grasp_angles,
-                                    norm_layer_factory(config.head_norm_layer), height_input=config.grasp_depth)
+                                    norm_layer_factory(config.head_norm_layer), height_input=config.grasp_depth,
+                                    fine_channels=fine)
+        self._fine_index = parts.backbone_parts.fine_index if config.grasp_fine else None
         self.coder = GraspCoder(config.grasp_anchor_size, config.grasp_angles, config.grasp_target_std)
         self.grid = (config.roi_size, config.roi_size)
         self._teacher: list[GraspHead] = []  # a list: not a registered submodule, not in the state dict
@@ -95,19 +96,22 @@ class ROIGD(GeneralizedRCNN):
         original_sizes = [(int(img.shape[-2]), int(img.shape[-1])) for img in images]
         image_list, targets = self.transform(images, targets)
         image_list, heights = split_height(image_list, self.config.grasp_depth)
-        features = {FEATURE_NAME: self.backbone(image_list.tensors)}
+        maps = backbone_maps(self.backbone, image_list.tensors, self._fine_index)
+        features = {FEATURE_NAME: maps[FEATURE_NAME]}
         proposals, rpn_losses = self.rpn(image_list, features, targets)
+        views = MirrorViews(self._backbone_maps if self._fine_index is not None else self.backbone,
+                            image_list.tensors)  # test-time flips; in training grasp_distill_flips only
+        extra = GraspInputs(heights, maps.get(FINE_NAME), views, self.grid, self.config.roi_sampling_ratio)
         if self.training:
-            views = MirrorViews(self.backbone, image_list.tensors)  # for grasp_distill_flips only
             return {**rpn_losses, **self._training_losses(features, proposals, image_list.image_sizes, targets,
-                                                          views, heights)}
-        results = self._detect(image_list.tensors, features, proposals, image_list.image_sizes, heights)
+                                                          views, extra)}
+        results = self._detect(features, proposals, image_list.image_sizes, views, extra)
         results = self.transform.postprocess(results, image_list.image_sizes, original_sizes)
         return [reach_checked(r, image, self.config, self.config.grasp_top_k) for r, image in zip(results, images)]
 
     def _training_losses(self, features: dict[str, Tensor], proposals: list[Tensor],
                          image_sizes: list[tuple[int, int]], targets: list[dict[str, Tensor]],
-                         views: MirrorViews, heights: MirrorViews | None) -> dict[str, Tensor]:
+                         views: MirrorViews, extra: GraspInputs) -> dict[str, Tensor]:
         heads = self.roi_heads
         proposals, matched, labels, box_targets = heads.select_training_samples(proposals, targets)
         pooled = heads.box_roi_pool(features, proposals, image_sizes)
@@ -115,21 +119,20 @@ class ROIGD(GeneralizedRCNN):
         loss_classifier, loss_box_reg = fastrcnn_loss(class_logits, box_regression, labels, box_targets)
         losses = {"loss_classifier": loss_classifier, "loss_box_reg": loss_box_reg}
         weight = self.config.grasp_loss_weight
-        grasp = self._grasp_training_losses(pooled, proposals, matched, labels, targets, image_sizes, views, heights)
+        grasp = self._grasp_training_losses(pooled, proposals, matched, labels, targets, image_sizes, views, extra)
         return {**losses, **{name: weight * value for name, value in grasp.items()}}
 
     def _grasp_training_losses(self, pooled: Tensor, proposals: list[Tensor], matched: list[Tensor],
                                labels: list[Tensor], targets: list[dict[str, Tensor]],
                                image_sizes: list[tuple[int, int]], views: MirrorViews,
-                               heights: MirrorViews | None) -> dict[str, Tensor]:
+                               extra: GraspInputs) -> dict[str, Tensor]:
         """Grasp losses of the foreground ROIs (IoU >= roi_fg_iou_thresh with their object)."""
         rois, pos, pair_roi, grasps = foreground_grasp_pairs(proposals, matched, labels, targets)
         if pos.numel() == 0:
             pos = torch.zeros(1, dtype=torch.long, device=pooled.device)
             rois = torch.cat(proposals)[:1]
-        height = None if heights is None else self._pooled_height(
-            heights, split_per_image(rois, pos, proposals), image_sizes, None)
-        class_logits, deltas = self.grasp_head(pooled[pos], height)
+        inputs = extra.pooled(split_per_image(rois, pos, proposals), image_sizes, None) if extra.any else {}
+        class_logits, deltas = self.grasp_head(pooled[pos], **inputs)
         grasp_targets = assign_grasp_targets(self.coder, rois, self.grid, grasps, pair_roi,
                                              self.config.positive_angle,
                                              self.config.grasp_ignore_near, self.config.grasp_positive_iou)
@@ -158,47 +161,36 @@ class ROIGD(GeneralizedRCNN):
 
     def _head_over_views(self, head: GraspHead, pooled: Tensor, rois: list[Tensor], image_sizes: list[tuple[int, int]],
                          views: MirrorViews, flips: tuple[str, ...],
-                         heights: MirrorViews | None = None) -> tuple[Tensor, Tensor]:
+                         extra: GraspInputs | None = None) -> tuple[Tensor, Tensor]:
         """``head``'s class logits (R, A, 2) and deltas (R, A, 5) on R ROIs, averaged over the input and ``flips``.
 
         pooled (R, C4, S, S): the ROIs' features in the input; rois: the same
         R ROIs per image of the batch, pooled again in each view of ``views``
-        (:func:`flip_averaged`, :func:`unflip_head_output`); ``heights``: the
-        batch's height maps (``grasp_depth``), pooled alike in each view.
+        (:func:`flip_averaged`, :func:`unflip_head_output`); ``extra``: what
+        else the head sees (``grasp_depth``, ``grasp_fine``), pooled alike in
+        each view; None for a head that sees nothing else (a teacher).
         """
         def outputs(flip: str | None) -> tuple[Tensor, Tensor]:
-            height = self._pooled_height(heights, rois, image_sizes, flip)
+            inputs = {} if extra is None or not extra.any else extra.pooled(rois, image_sizes, flip)
             if flip is None:
-                return head(pooled, height)
-            return head(views.pooled(self.roi_heads.box_roi_pool, FEATURE_NAME, rois, image_sizes, flip), height)
+                return head(pooled, **inputs)
+            return head(views.pooled(self.roi_heads.box_roi_pool, FEATURE_NAME, rois, image_sizes, flip), **inputs)
 
         return flip_averaged(outputs, partial(unflip_head_output, grid=self.grid), flips)
 
-    def _pooled_height(self, heights: MirrorViews | None, rois: list[Tensor], image_sizes: list[tuple[int, int]],
-                       flip: str | None) -> Tensor | None:
-        """The height maps RoIAligned on R ROIs (R, 1, S, S) (per image, in the view ``flip``); None without them."""
-        if heights is None:
-            return None
-        if flip is None:
-            return self._pool_height({HEIGHT_NAME: heights.batch}, rois, image_sizes)
-        return heights.pooled(self._pool_height, HEIGHT_NAME, rois, image_sizes, flip)
+    def _backbone_maps(self, batch: Tensor) -> dict[str, Tensor]:
+        """C4 and (``grasp_fine``) the stride-8 map of ``batch``: :func:`backbone_maps`."""
+        return backbone_maps(self.backbone, batch, self._fine_index)
 
-    def _pool_height(self, maps: dict[str, Tensor], rois: list[Tensor], image_sizes: list[tuple[int, int]]) -> Tensor:
-        """RoIAlign of the input-resolution height map (B, 1, H, W) as the object head pools C4 (S x S, same
-        sampling), at scale 1."""
-        return roi_align(maps[HEIGHT_NAME], rois, output_size=self.grid, spatial_scale=1.0,
-                         sampling_ratio=self.config.roi_sampling_ratio, aligned=False)
-
-    def _detect(self, batch: Tensor, features: dict[str, Tensor], proposals: list[Tensor],
-                image_sizes: list[tuple[int, int]], heights: MirrorViews | None) -> list[dict[str, Tensor]]:
-        views = MirrorViews(self.backbone, batch)
+    def _detect(self, features: dict[str, Tensor], proposals: list[Tensor], image_sizes: list[tuple[int, int]],
+                views: MirrorViews, extra: GraspInputs) -> list[dict[str, Tensor]]:
         pooled, detections = detect_objects(self.roi_heads, features, proposals, image_sizes, views,
                                             self.config.box_test_flips)
-        return self._attach_grasps(features, views, pooled, proposals, detections, image_sizes, heights)
+        return self._attach_grasps(features, views, pooled, proposals, detections, image_sizes, extra)
 
     def _attach_grasps(self, features: dict[str, Tensor], views: MirrorViews, pooled: Tensor,
                        proposals: list[Tensor], detections: list[Detections],
-                       image_sizes: list[tuple[int, int]], heights: MirrorViews | None = None
+                       image_sizes: list[tuple[int, int]], extra: GraspInputs | None = None
                        ) -> list[dict[str, Tensor]]:
         """Run the grasp head on the kept ROIs of all images at once and split per image.
 
@@ -211,11 +203,11 @@ class ROIGD(GeneralizedRCNN):
         counts = [d.boxes.shape[0] for d in detections]
         rois, pooled = self._grasp_rois(features, pooled, proposals, detections, image_sizes)
         class_logits, deltas = self._head_over_views(self.grasp_head, pooled, list(rois.split(counts)),
-                                                     image_sizes, views, self.config.grasp_test_flips, heights)
+                                                     image_sizes, views, self.config.grasp_test_flips, extra)
         anchors = self.coder.anchors(rois, self.grid)
         if self.config.grasp_test_rois > 1:
             class_logits = self._roi_votes(features, views, proposals, detections, image_sizes, anchors,
-                                           class_logits, heights)
+                                           class_logits, extra)
         top = decode_top_grasps(self.coder, class_logits, deltas, anchors, candidates_per_object(self.config))
         scores = calibrate_scores(top.scores, self.config.grasp_score_calibration)
         return [{"boxes": d.boxes, "labels": d.labels, "scores": d.scores, "grasps": g, "grasp_scores": s}
@@ -238,7 +230,7 @@ class ROIGD(GeneralizedRCNN):
 
     def _roi_votes(self, features: dict[str, Tensor], views: MirrorViews, proposals: list[Tensor],
                    detections: list[Detections], image_sizes: list[tuple[int, int]], anchors: Tensor,
-                   class_logits: Tensor, heights: MirrorViews | None = None) -> Tensor:
+                   class_logits: Tensor, extra: GraspInputs | None = None) -> Tensor:
         """The kept ROIs' class logits (N, A, 2) averaged with the votes of each detection's other ROIs.
 
         anchors (N, A, 5): the kept ROIs' grasp anchors. The other ROIs
@@ -256,27 +248,10 @@ class ROIGD(GeneralizedRCNN):
         per_image = [rois[is_real] for rois, is_real in chosen]  # (n_i, 4) each, detection by detection
         pooled = self.roi_heads.box_roi_pool(features, per_image, image_sizes)
         real_logits, _ = self._head_over_views(self.grasp_head, pooled, per_image, image_sizes, views,
-                                               self.config.grasp_test_flips, heights)
+                                               self.config.grasp_test_flips, extra)
         votes = class_logits.new_zeros((*other_rois.shape[:2], *class_logits.shape[1:]))  # (N, M', A, 2)
         votes[real] = real_logits
         return voted_logits(class_logits, anchors, votes, other_rois, real, self.grid)
-
-
-def split_height(image_list: ImageList, grasp_depth: bool) -> tuple[ImageList, MirrorViews | None]:
-    """The batch without its last channel, the height map (``grasp_depth``), and that channel's views; or
-    ``image_list`` as it is and None.
-
-    The height's views need no network: "the backbone" of its MirrorViews is the identity.
-    """
-    if not grasp_depth:
-        return image_list, None
-    tensors = image_list.tensors
-    heights = MirrorViews(_identity, tensors[:, -1:])
-    return ImageList(tensors[:, :-1], image_list.image_sizes), heights
-
-
-def _identity(batch: Tensor) -> Tensor:
-    return batch
 
 
 def split_per_image(rois: Tensor, pos: Tensor, proposals: list[Tensor]) -> list[Tensor]:

@@ -181,16 +181,18 @@ def flip_averaged(outputs: Callable[[str | None], tuple[Tensor, Tensor]],
 class MirrorViews:
     """The C4 features of a padded batch's views (:data:`FLIPS`), computed once each when first asked for.
 
-    backbone: the network's body to C4; batch: the transformed, padded input (B, C, H, W).
+    backbone: the network's body to C4 (or a function giving a dict of named
+    maps, C4 among them: ROI-GD with ``grasp_fine``); batch: the transformed,
+    padded input (B, C, H, W).
     """
 
-    def __init__(self, backbone: Callable[[Tensor], Tensor], batch: Tensor) -> None:
+    def __init__(self, backbone: Callable[[Tensor], Tensor | dict[str, Tensor]], batch: Tensor) -> None:
         self.backbone = backbone
         self.batch = batch
-        self._features: dict[str, Tensor] = {}
+        self._features: dict[str, Tensor | dict[str, Tensor]] = {}
 
-    def features(self, flip: str) -> Tensor:
-        """C4 of the batch's view ``flip`` (B, C4, h, w); (B, C4, w, h) for a transpose."""
+    def features(self, flip: str) -> Tensor | dict[str, Tensor]:
+        """C4 of the batch's view ``flip`` (B, C4, h, w); (B, C4, w, h) for a transpose (or the backbone's dict)."""
         if flip not in self._features:
             self._features[flip] = self.backbone(flip_images(self.batch, flip))
         return self._features[flip]
@@ -202,6 +204,8 @@ class MirrorViews:
 
     def pooled(self, pooler: Callable[[dict[str, Tensor], list[Tensor], list[tuple[int, int]]], Tensor],
                feature_name: str, boxes: list[Tensor], image_sizes: list[tuple[int, int]], flip: str) -> Tensor:
-        """``pooler`` (a ``MultiScaleRoIAlign``) on the view ``flip``: its C4, the boxes and image sizes in it."""
-        return pooler({feature_name: self.features(flip)}, self.mirrored(boxes, flip),
+        """``pooler`` (a ``MultiScaleRoIAlign``) on the view ``flip``: its C4 (or the backbone's dict of maps,
+        ``feature_name`` among them), the boxes and image sizes in it."""
+        maps = self.features(flip)
+        return pooler(maps if isinstance(maps, dict) else {feature_name: maps}, self.mirrored(boxes, flip),
                       [flip_size(size, flip) for size in image_sizes])

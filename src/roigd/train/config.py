@@ -59,9 +59,11 @@ class TrainConfig:
         the steps ``average_from + 1`` to the last (0: every step of the run;
         None: off), written to the run's ``averaged.pt`` (see
         :mod:`roigd.train.running_average`); must be before the last step.
-    height_lr_factor: the learning rate of ROI-GD's grasp-head height branch
-        (``ModelConfig.grasp_depth``, which starts at zero) is ``lr`` times
-        this (its parameters form a second SGD group; 1: as the rest).
+    branch_lr_factor: the learning rate of ROI-GD's new grasp-head branches
+        (the height of ``ModelConfig.grasp_depth`` and the stride-8 features
+        of ``grasp_fine``, which start at zero) is ``lr`` times this (their
+        parameters form a second SGD group; 1: as the rest). Read from the
+        older name ``height_lr_factor`` too.
     augment: the augmentations (None: none).
     """
 
@@ -89,7 +91,7 @@ class TrainConfig:
     agnostic_labels: bool = False
     train_only: str | None = None
     average_from: int | None = None
-    height_lr_factor: float = 1.0
+    branch_lr_factor: float = 1.0
     augment: AugmentConfig | None = field(default_factory=AugmentConfig)
 
     def __post_init__(self) -> None:
@@ -109,8 +111,8 @@ class TrainConfig:
         if self.train_only is not None and self.train_only not in TRAIN_ONLY:
             raise UsageError(f"train config: train_only must be one of {', '.join(TRAIN_ONLY)} or None, "
                              f"got {self.train_only!r}")
-        if not self.height_lr_factor > 0:
-            raise UsageError(f"train config: height_lr_factor must be > 0, got {self.height_lr_factor}")
+        if not self.branch_lr_factor > 0:
+            raise UsageError(f"train config: branch_lr_factor must be > 0, got {self.branch_lr_factor}")
         if self.average_from is not None and int(self.average_from) < 0:
             raise UsageError(f"train config: average_from must be >= 0, got {self.average_from}")
         if self.epochs is not None and self.epochs <= 0:
@@ -137,10 +139,12 @@ class TrainConfig:
     def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
         """Inverse of :meth:`to_dict`; unknown keys raise UsageError."""
         known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
+        values = dict(data)
+        if "height_lr_factor" in values and "branch_lr_factor" not in values:  # its name until session 36
+            values["branch_lr_factor"] = values.pop("height_lr_factor")
+        unknown = sorted(set(values) - known)
         if unknown:
             raise UsageError(f"train config: unknown field(s) {', '.join(unknown)}")
-        values = dict(data)
         if "lr_milestones" in values:
             values["lr_milestones"] = tuple(float(v) for v in values["lr_milestones"])
         if values.get("augment") is not None:

@@ -97,15 +97,17 @@ def without_grasp_head(state: dict[str, torch.Tensor], model: nn.Module) -> dict
     return {**{k: v for k, v in state.items() if not k.startswith(GRASP_HEAD_PREFIX)}, **own}
 
 
-HEIGHT_BRANCH_PREFIX = "grasp_head.height."
+NEW_BRANCH_PREFIXES = ("grasp_head.height.", "grasp_head.fine.")
+"""State dict prefixes of the grasp head's optional branches: ``grasp_depth``'s height, ``grasp_fine``'s features."""
 
 
-def with_own_height_branch(state: dict[str, torch.Tensor], model: nn.Module) -> dict[str, torch.Tensor]:
-    """``state`` of a grasp head without depth input, with ``model``'s own height branch (``grasp_depth``) added.
+def with_own_new_branches(state: dict[str, torch.Tensor], model: nn.Module) -> dict[str, torch.Tensor]:
+    """``state`` of a grasp head without ``model``'s optional branches (``grasp_depth``'s height, ``grasp_fine``'s
+    stride-8 features), with ``model``'s own added.
 
-    The branch's last layer is zero in a new network, so the head's outputs start as the checkpoint's.
+    Their last layers are zero in a new network, so the head's outputs start as the checkpoint's.
     """
-    own = {k: v for k, v in model.state_dict().items() if k.startswith(HEIGHT_BRANCH_PREFIX)}
+    own = {k: v for k, v in model.state_dict().items() if k.startswith(NEW_BRANCH_PREFIXES)}
     return {**state, **{k: v for k, v in own.items() if k not in state}}
 
 
@@ -115,8 +117,8 @@ def load_init(path: str | Path, kind: str, model: nn.Module, device: torch.devic
 
     An ``"rgb"`` checkpoint gets depth filters where ``model`` takes RGB-D
     (:func:`with_depth_filters`; nothing changes for any other network), and a
-    grasp head without depth input the new one's height branch where
-    ``model`` has one (:func:`with_own_height_branch`).
+    grasp head without ``model``'s optional branches (height, stride-8
+    features) ``model``'s own (:func:`with_own_new_branches`).
     grasp_head_channels: the run's grasp head width; when given and not the
     checkpoint's, ``model`` keeps its own (new) grasp head (:func:`without_grasp_head`).
     """
@@ -126,7 +128,7 @@ def load_init(path: str | Path, kind: str, model: nn.Module, device: torch.devic
         state = with_depth_filters(state, model)
     if grasp_head_channels is not None and grasp_head_channels != ckpt.model_config.get("grasp_head_channels"):
         state = without_grasp_head(state, model)
-    state = with_own_height_branch(state, model)
+    state = with_own_new_branches(state, model)
     _load_state(model, state, path, "this network")
 
 

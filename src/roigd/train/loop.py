@@ -34,7 +34,7 @@ from roigd.model.factory import build_model
 from roigd.train.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from roigd.train.config import TRAIN_ONLY_PARTS
 from roigd.train.distributed import DistContext, StepBatchSampler, barrier, mean_over_processes, step_seed, step_slots
-from roigd.train.finetune import HEIGHT_BRANCH_PREFIX, load_grasp_teacher, load_init
+from roigd.train.finetune import NEW_BRANCH_PREFIXES, load_grasp_teacher, load_init
 from roigd.train.history import TrainingLog, loss_column
 from roigd.train.run_dir import RunPaths, RunSpec, prepare_run_dir
 from roigd.train.running_average import RunningAverage
@@ -112,10 +112,10 @@ def _build(spec: RunSpec, device: torch.device) -> tuple[nn.Module, torch.optim.
         for part in TRAIN_ONLY_PARTS[cfg.train_only]:
             getattr(model, part).requires_grad_(True)
     learning = [(name, p) for name, p in model.named_parameters() if p.requires_grad]
-    branch = [p for name, p in learning if name.startswith(HEIGHT_BRANCH_PREFIX)]
-    if branch and cfg.height_lr_factor != 1.0:  # the rest first: the log's lr is group 0's
-        rest = [p for name, p in learning if not name.startswith(HEIGHT_BRANCH_PREFIX)]
-        groups = [{"params": rest}, {"params": branch, "lr": cfg.lr * cfg.height_lr_factor}]
+    branch = [p for name, p in learning if name.startswith(NEW_BRANCH_PREFIXES)]
+    if branch and cfg.branch_lr_factor != 1.0:  # the rest first: the log's lr is group 0's
+        rest = [p for name, p in learning if not name.startswith(NEW_BRANCH_PREFIXES)]
+        groups = [{"params": rest}, {"params": branch, "lr": cfg.lr * cfg.branch_lr_factor}]
     else:
         groups = [{"params": [p for _, p in learning]}]
     optimizer = torch.optim.SGD(groups, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)

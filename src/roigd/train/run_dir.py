@@ -62,9 +62,11 @@ class RunSpec:
         if self.model_config.grasp_distill_weight > 0 and (self.model_kind != "roigd" or self.init is None):
             raise UsageError("--grasp-distill-weight distils the grasp head of the --init checkpoint into a roigd "
                              "network: it needs --init and --model roigd")
-        if self.model_config.grasp_depth and self.model_config.grasp_distill_weight > 0:
-            raise UsageError("--grasp-distill-weight with --grasp-depth is not supported: the teacher's head "
-                             "sees no depth")
+        for flag, field, what in (("--grasp-depth", "grasp_depth", "depth"),
+                                  ("--grasp-fine", "grasp_fine", "stride-8 features")):
+            if getattr(self.model_config, field) and self.model_config.grasp_distill_weight > 0:
+                raise UsageError(f"--grasp-distill-weight with {flag} is not supported: the teacher's head "
+                                 f"sees no {what}")
         if self.model_config.grasp_distill_flips and not self.model_config.grasp_distill_weight > 0:
             raise UsageError("--grasp-distill-flips averages the teacher of --grasp-distill-weight over views: "
                              "it needs --grasp-distill-weight > 0")
