@@ -96,11 +96,10 @@ class ROIGD(GeneralizedRCNN):
         original_sizes = [(int(img.shape[-2]), int(img.shape[-1])) for img in images]
         image_list, targets = self.transform(images, targets)
         image_list, heights = split_height(image_list, self.config.grasp_depth)
-        maps = backbone_maps(self.backbone, image_list.tensors, self._fine_index)
+        maps = self._backbone_maps(image_list.tensors)
         features = {FEATURE_NAME: maps[FEATURE_NAME]}
         proposals, rpn_losses = self.rpn(image_list, features, targets)
-        views = MirrorViews(self._backbone_maps if self._fine_index is not None else self.backbone,
-                            image_list.tensors)  # test-time flips; in training grasp_distill_flips only
+        views = MirrorViews(self._backbone_maps, image_list.tensors)  # test-time flips; training: distillation's
         extra = GraspInputs(heights, maps.get(FINE_NAME), views, self.grid, self.config.roi_sampling_ratio)
         if self.training:
             return {**rpn_losses, **self._training_losses(features, proposals, image_list.image_sizes, targets,
