@@ -85,3 +85,17 @@ def test_depth_missing_becomes_zero():
     assert compose_input(image, depth, "rgb").shape == (3, 2, 3)
     with pytest.raises(ValueError, match="reach check"):
         compose_input(image, None, "rgb", keep_depth=True)
+
+
+def test_a_read_only_image_is_read_without_a_warning_and_left_as_it_is():
+    """Arrays from ``np.asarray(PIL image)`` are read-only; torch warns on wrapping those, so the input is copied."""
+    import warnings
+
+    image = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
+    image.flags.writeable = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = compose_input(image, None, "rgb")
+    torch.testing.assert_close(out, torch.from_numpy(image.copy()).permute(2, 0, 1).float() / 255.0)
+    out[0, 0, 0] = 9.0
+    assert image[0, 0, 0] == 0

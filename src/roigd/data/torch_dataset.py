@@ -122,7 +122,7 @@ def compose_input(image: np.ndarray, depth: np.ndarray | None, mode: str, keep_d
     """
     if mode not in INPUT_MODES:
         raise ValueError(f"unknown input mode {mode!r} (known: {', '.join(INPUT_MODES)})")
-    rgb = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).to(torch.float32) / 255.0
+    rgb = torch.from_numpy(np.array(image, dtype=np.float32)).permute(2, 0, 1) / 255.0  # a copy: input may be read-only
     if mode == "rgb" and not keep_depth:
         return rgb
     if depth is None:

@@ -171,7 +171,7 @@ def photometric(scene: SceneArrays, rng: np.random.Generator, config: AugmentCon
     from torchvision.transforms.v2 import functional as TF
 
     factors = rng.uniform(-1.0, 1.0, size=4)
-    image = torch.from_numpy(np.ascontiguousarray(scene.image)).permute(2, 0, 1).to(torch.float32) / 255.0
+    image = torch.from_numpy(np.array(scene.image, dtype=np.float32)).permute(2, 0, 1) / 255.0  # read-only too
     image = TF.adjust_brightness(image, 1.0 + config.brightness * float(factors[0]))
     image = TF.adjust_contrast(image, 1.0 + config.contrast * float(factors[1]))
     image = TF.adjust_saturation(image, 1.0 + config.saturation * float(factors[2]))
