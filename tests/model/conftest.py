@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from roigd.model.config import ModelConfig
+from roigd.model.factory import build_model
 
 SIZE = 128
 
@@ -67,6 +68,27 @@ def synthetic_scene(boxes: list[tuple[float, float, float, float]], labels: list
         "grasp_owner": torch.tensor(owner, dtype=torch.int64),
     }
     return torch.from_numpy(image), target
+
+
+BRANCH_KEYS = {"grasp_depth": ".height.", "grasp_fine": ".fine."}
+"""The state dict marker of each optional grasp-head branch, by its ModelConfig flag."""
+
+
+def branch_pair(flag: str, **changes) -> tuple[torch.nn.Module, torch.nn.Module]:
+    """Two ROI-GD networks in eval mode: one without the grasp-head branch ``flag`` (``grasp_depth`` or
+    ``grasp_fine``), and the same one with it (the same weights elsewhere; the branch as built, at zero)."""
+    torch.manual_seed(0)
+    plain = build_model("roigd", 2, tiny_config(box_score_thresh=0.0, **changes)).eval()
+    seeing = build_model("roigd", 2, tiny_config(box_score_thresh=0.0, **{flag: True}, **changes)).eval()
+    own = seeing.state_dict()
+    seeing.load_state_dict({**plain.state_dict(), **{k: v for k, v in own.items() if BRANCH_KEYS[flag] in k}})
+    return plain, seeing
+
+
+def outputs_of(model: torch.nn.Module, images: list[torch.Tensor]) -> list[dict[str, torch.Tensor]]:
+    """``model(images)`` without gradients."""
+    with torch.no_grad():
+        return model(images)
 
 
 @pytest.fixture

@@ -11,6 +11,7 @@ from roigd.model.grasp_inputs import HEIGHT_NAME, GraspInputs, split_height
 from roigd.model.test_flips import flip_boxes, flip_images
 from roigd.model.transform import HEIGHT_UNIT, GraspRCNNTransform
 
+from .conftest import branch_pair, outputs_of
 from .test_reach import tilted_table_depth
 
 BLOCK = (10, 20, 70, 50)
@@ -22,39 +23,24 @@ def _with_depth(images: list[torch.Tensor], heights: tuple[float, ...]) -> list[
     return [torch.cat([im, tilted_table_depth(raised=BLOCK, height=h)[None]]) for im, h in zip(images, heights)]
 
 
-def _pair(make_config, **changes):
-    """A network without the height branch and the same network with it (the same weights elsewhere)."""
-    torch.manual_seed(0)
-    plain = build_model("roigd", 2, make_config(box_score_thresh=0.0, **changes)).eval()
-    seeing = build_model("roigd", 2, make_config(box_score_thresh=0.0, grasp_depth=True, **changes)).eval()
-    own = seeing.state_dict()
-    seeing.load_state_dict({**plain.state_dict(), **{k: v for k, v in own.items() if ".height." in k}})
-    return plain, seeing
-
-
-def _outputs(model, images):
-    with torch.no_grad():
-        return model(images)
-
-
-def test_a_new_height_branch_leaves_every_output_as_it_was(make_config, scenes) -> None:
+def test_a_new_height_branch_leaves_every_output_as_it_was(scenes) -> None:
     images, _ = scenes
-    plain, seeing = _pair(make_config)
+    plain, seeing = branch_pair("grasp_depth")
     assert any(k.startswith("grasp_head.height.") for k in seeing.state_dict())
-    for a, b in zip(_outputs(plain, images), _outputs(seeing, _with_depth(images, (0.02, 0.02)))):
+    for a, b in zip(outputs_of(plain, images), outputs_of(seeing, _with_depth(images, (0.02, 0.02)))):
         for key in ("boxes", "labels", "scores", "grasps", "grasp_scores"):
             torch.testing.assert_close(a[key], b[key])
 
 
 @pytest.mark.parametrize("changes", [{}, {"grasp_test_flips": ("h", "v", "hv", "t")}, {"grasp_test_rois": 2},
                                      {"grasp_test_roi": "box"}])
-def test_a_trained_branch_moves_the_grasps_with_the_height_and_only_them(make_config, scenes, changes) -> None:
+def test_a_trained_branch_moves_the_grasps_with_the_height_and_only_them(scenes, changes) -> None:
     images, _ = scenes
-    _, seeing = _pair(make_config, **changes)
+    _, seeing = branch_pair("grasp_depth", **changes)
     with torch.no_grad():
         for p in seeing.grasp_head.height.parameters():
             p.normal_(0.0, 0.5)
-    low, high = (_outputs(seeing, _with_depth(images, (h, h))) for h in (0.003, 0.03))
+    low, high = (outputs_of(seeing, _with_depth(images, (h, h))) for h in (0.003, 0.03))
     for a, b in zip(low, high):
         for key in ("boxes", "labels", "scores"):
             torch.testing.assert_close(a[key], b[key])
@@ -80,8 +66,8 @@ def test_the_height_channel_is_the_height_above_the_table_and_leaves_the_backbon
 
 
 @pytest.mark.parametrize("flip", ["h", "v", "hv", "t", "hvt"])
-def test_the_height_pooled_in_a_view_is_the_view_of_the_height_pooled(make_config, flip) -> None:
-    _, seeing = _pair(make_config)
+def test_the_height_pooled_in_a_view_is_the_view_of_the_height_pooled(flip) -> None:
+    _, seeing = branch_pair("grasp_depth")
     y, x = torch.meshgrid(torch.arange(96.0), torch.arange(128.0), indexing="ij")
     maps = (0.5 + 0.5 * torch.sin(x / 20) * torch.cos(y / 25) + x / 400)[None, None]  # <= 0.03 per pixel
     heights = split_height(_image_list(maps), True)[1]
@@ -103,9 +89,9 @@ def _image_list(maps: torch.Tensor):
     return ImageList(torch.cat([torch.zeros(1, 3, *maps.shape[-2:]), maps], dim=1), [tuple(maps.shape[-2:])])
 
 
-def test_training_with_depth_gives_finite_losses_that_reach_the_branch(make_config, scenes) -> None:
+def test_training_with_depth_gives_finite_losses_that_reach_the_branch(scenes) -> None:
     images, targets = scenes
-    _, seeing = _pair(make_config)
+    _, seeing = branch_pair("grasp_depth")
     seeing.train()
     losses = seeing(_with_depth(images, (0.02, 0.01)), targets)
     assert all(torch.isfinite(v) for v in losses.values())
@@ -118,7 +104,7 @@ def test_only_roigd_takes_it_and_the_head_says_what_it_lacks(make_config) -> Non
     for kind in ("fcgn", "cascade", "faster-rcnn"):
         with pytest.raises(UsageError, match="ROI-GD's; this is a"):
             build_model(kind, 2, make_config(grasp_depth=True))
-    _, seeing = _pair(make_config)
+    _, seeing = branch_pair("grasp_depth")
     with pytest.raises(ValueError, match="takes a height map"):
         seeing.grasp_head(torch.zeros(1, 256, 7, 7))
     plain = build_model("roigd", 2, make_config())

@@ -13,41 +13,28 @@ from roigd.model.factory import build_model
 from roigd.model.grasp_inputs import FINE_NAME, GraspInputs, backbone_maps
 from roigd.model.test_flips import MirrorViews, flip_boxes, flip_images
 
-
-def _pair(make_config, **changes):
-    """A network without the stride-8 branch and the same network with it (the same weights elsewhere)."""
-    torch.manual_seed(0)
-    plain = build_model("roigd", 2, make_config(box_score_thresh=0.0, **changes)).eval()
-    fine = build_model("roigd", 2, make_config(box_score_thresh=0.0, grasp_fine=True, **changes)).eval()
-    own = fine.state_dict()
-    fine.load_state_dict({**plain.state_dict(), **{k: v for k, v in own.items() if ".fine." in k}})
-    return plain, fine
+from .conftest import branch_pair, outputs_of
 
 
-def _outputs(model, images):
-    with torch.no_grad():
-        return model(images)
-
-
-def test_a_new_branch_leaves_every_output_as_it_was(make_config, scenes) -> None:
+def test_a_new_branch_leaves_every_output_as_it_was(scenes) -> None:
     images, _ = scenes
-    plain, fine = _pair(make_config)
+    plain, fine = branch_pair("grasp_fine")
     assert any(k.startswith("grasp_head.fine.") for k in fine.state_dict())
     assert not any(".fine." in k for k in plain.state_dict())
-    for a, b in zip(_outputs(plain, images), _outputs(fine, images)):
+    for a, b in zip(outputs_of(plain, images), outputs_of(fine, images)):
         for key in ("boxes", "labels", "scores", "grasps", "grasp_scores"):
             torch.testing.assert_close(a[key], b[key])
 
 
 @pytest.mark.parametrize("changes", [{}, {"grasp_test_flips": ("h", "v", "hv", "t")}, {"grasp_test_rois": 2},
                                      {"grasp_test_roi": "box"}, {"box_test_flips": ("h",)}])
-def test_a_trained_branch_moves_the_grasps_and_only_them(make_config, scenes, changes) -> None:
+def test_a_trained_branch_moves_the_grasps_and_only_them(scenes, changes) -> None:
     images, _ = scenes
-    plain, fine = _pair(make_config, **changes)
+    plain, fine = branch_pair("grasp_fine", **changes)
     with torch.no_grad():
         for p in fine.grasp_head.fine.parameters():
             p.normal_(0.0, 0.5)
-    before, after = _outputs(plain, images), _outputs(fine, images)
+    before, after = outputs_of(plain, images), outputs_of(fine, images)
     for a, b in zip(before, after):
         for key in ("boxes", "labels", "scores"):
             torch.testing.assert_close(a[key], b[key])
@@ -69,8 +56,8 @@ def test_the_fine_map_is_the_stride_8_stage_on_the_way_to_c4(make_config, backbo
 
 
 @pytest.mark.parametrize("flip", ["h", "v", "hv", "t", "hvt"])
-def test_the_fine_map_pooled_in_a_view_is_the_view_of_it_pooled(make_config, flip) -> None:
-    _, fine = _pair(make_config)
+def test_the_fine_map_pooled_in_a_view_is_the_view_of_it_pooled(flip) -> None:
+    _, fine = branch_pair("grasp_fine")
     y, x = torch.meshgrid(torch.arange(96.0), torch.arange(128.0), indexing="ij")
     batch = torch.stack([torch.sin(x / 60) * torch.cos(y / 70), x / 128, y / 96])[None]  # (1, 3, 96, 128)
 
@@ -94,9 +81,9 @@ def test_the_fine_map_pooled_in_a_view_is_the_view_of_it_pooled(make_config, fli
     assert float((viewed - plain).abs().max()) > 0.3
 
 
-def test_training_gives_finite_losses_that_reach_the_branch(make_config, scenes) -> None:
+def test_training_gives_finite_losses_that_reach_the_branch(scenes) -> None:
     images, targets = scenes
-    _, fine = _pair(make_config)
+    _, fine = branch_pair("grasp_fine")
     fine.train()
     losses = fine(images, targets)
     assert all(torch.isfinite(v) for v in losses.values())
@@ -109,7 +96,7 @@ def test_only_roigd_takes_it_and_the_head_says_what_it_lacks(make_config) -> Non
     for kind in ("fcgn", "cascade", "faster-rcnn"):
         with pytest.raises(UsageError, match="stride-8 input .* is ROI-GD's; this is a"):
             build_model(kind, 2, make_config(grasp_fine=True))
-    _, fine = _pair(make_config)
+    _, fine = branch_pair("grasp_fine")
     channels = fine.grasp_head.fine[0].in_channels
     with pytest.raises(ValueError, match="takes stride-8 features"):
         fine.grasp_head(torch.zeros(1, 256, 7, 7))

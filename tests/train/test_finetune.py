@@ -250,38 +250,38 @@ def test_the_teacher_averaged_over_mirrors_trains_the_one_pass_head(source_run, 
     assert "needs --grasp-distill-weight" in capsys.readouterr().err
 
 
-def test_a_grasp_head_that_sees_depth_starts_as_the_checkpoint_and_learns_its_branch(source_run, tiny_vmrd, tmp_path,
-                                                                                     capsys):
-    """--grasp-depth with --init: the checkpoint's weights, a height branch that starts at zero, then learns."""
+@pytest.mark.parametrize("option, branch, refused, what", [
+    ("--grasp-depth", "height", "fcgn", "depth"), ("--grasp-fine", "fine", "cascade", "stride-8 features")])
+def test_a_grasp_head_with_a_new_branch_starts_as_the_checkpoint_and_learns_it(source_run, tiny_vmrd, tmp_path,
+                                                                                capsys, option, branch, refused, what):
+    """--grasp-depth / --grasp-fine with --init: the checkpoint's weights, a branch that starts at zero, then learns;
+    the model evaluates (with the test-time mirrors: the branch's input pooled in each view); ROI-GD's only."""
     init = source_run / "latest.pt"
     before = load_checkpoint(init)
     start = tmp_path / "start"
-    assert main(_finetune_args(tiny_vmrd, start, init, 1, "--grasp-depth", "--train-only", "grasp-head",
-                               "--lr", "1e-12")) == 0
+    assert main(_finetune_args(tiny_vmrd, start, init, 1, option, "--train-only", "grasp-head", "--lr", "1e-12")) == 0
     first = load_checkpoint(start / "latest.pt")
-    assert first.model_config["grasp_depth"] is True
-    branch = [k for k in first.model if k.startswith("grasp_head.height.")]
-    assert branch and set(first.model) == set(before.model) | set(branch)
+    assert first.model_config[option[2:].replace("-", "_")] is True
+    keys = [k for k in first.model if k.startswith(f"grasp_head.{branch}.")]
+    assert keys and set(first.model) == set(before.model) | set(keys)
     for key in before.model:
         assert torch.allclose(before.model[key].double(), first.model[key].double(), atol=1e-6, rtol=0), key
-    assert float(first.model["grasp_head.height.2.weight"].abs().max()) < 1e-9
+    last = f"grasp_head.{branch}.2.weight"
+    assert float(first.model[last].abs().max()) < 1e-9
     learnt = tmp_path / "learnt"
-    assert main(_finetune_args(tiny_vmrd, learnt, init, 2, "--grasp-depth", "--train-only", "grasp-head",
+    assert main(_finetune_args(tiny_vmrd, learnt, init, 2, option, "--train-only", "grasp-head",
                                "--val-split", "test", "--val-every", "2")) == 0
     tuned = load_checkpoint(learnt / "latest.pt")
-    assert float(tuned.model["grasp_head.height.2.weight"].abs().max()) > 1e-6
+    assert float(tuned.model[last].abs().max()) > 1e-6
     for key in before.model:
         if not key.startswith("grasp_head."):
             assert torch.equal(before.model[key], tuned.model[key]), key
-    predictions = tmp_path / "p.json"
     assert main(["eval", "--checkpoint", str(learnt / "latest.pt"), "--data", str(tiny_vmrd), "--format", "vmrd",
-                 "--split", "test", "--predictions", str(predictions), "--json"]) == 0
+                 "--split", "test", "--test-flips", "mirrors", "--json"]) == 0
     assert "grasp_accuracy" in _json_of(capsys)
-    assert main(_finetune_args(tiny_vmrd, tmp_path / "fcgn", init, 1, "--grasp-depth", "--model", "fcgn")) == 2
-    assert main(_finetune_args(tiny_vmrd, tmp_path / "taught", init, 1, "--grasp-depth",
-                               "--grasp-distill-weight", "1")) == 2
-    assert "teacher's head sees no depth" in capsys.readouterr().err
-
+    assert main(_finetune_args(tiny_vmrd, tmp_path / refused, init, 1, option, "--model", refused)) == 2
+    assert main(_finetune_args(tiny_vmrd, tmp_path / "taught", init, 1, option, "--grasp-distill-weight", "1")) == 2
+    assert f"teacher's head sees no {what}" in capsys.readouterr().err
 
 @pytest.mark.parametrize("branch, option", [("height", "--grasp-depth"), ("fine", "--grasp-fine")])
 def test_a_new_branch_may_learn_faster_than_the_rest(source_run, tiny_vmrd, tmp_path, branch, option):
@@ -299,35 +299,3 @@ def test_a_new_branch_may_learn_faster_than_the_rest(source_run, tiny_vmrd, tmp_
     torch.testing.assert_close(moved["10"][last], 10 * moved["1"][last], rtol=1e-4, atol=1e-9)
     torch.testing.assert_close(moved["10"]["grasp_head.classifier.weight"], moved["1"]["grasp_head.classifier.weight"])
     torch.testing.assert_close(moved["10b"][last], moved["10"][last])
-
-
-def test_a_grasp_head_that_sees_stride_8_starts_as_the_checkpoint_and_learns_its_branch(source_run, tiny_vmrd,
-                                                                                       tmp_path, capsys):
-    """--grasp-fine with --init: the checkpoint's weights, a stride-8 branch that starts at zero, then learns;
-    the trained model evaluates without depth."""
-    init = source_run / "latest.pt"
-    before = load_checkpoint(init)
-    start = tmp_path / "start"
-    assert main(_finetune_args(tiny_vmrd, start, init, 1, "--grasp-fine", "--train-only", "grasp-head",
-                               "--lr", "1e-12")) == 0
-    first = load_checkpoint(start / "latest.pt")
-    assert first.model_config["grasp_fine"] is True
-    branch = [k for k in first.model if k.startswith("grasp_head.fine.")]
-    assert branch and set(first.model) == set(before.model) | set(branch)
-    for key in before.model:
-        assert torch.allclose(before.model[key].double(), first.model[key].double(), atol=1e-6, rtol=0), key
-    assert float(first.model["grasp_head.fine.2.weight"].abs().max()) < 1e-9
-    learnt = tmp_path / "learnt"
-    assert main(_finetune_args(tiny_vmrd, learnt, init, 2, "--grasp-fine", "--train-only", "grasp-head")) == 0
-    tuned = load_checkpoint(learnt / "latest.pt")
-    assert float(tuned.model["grasp_head.fine.2.weight"].abs().max()) > 1e-6
-    for key in before.model:
-        if not key.startswith("grasp_head."):
-            assert torch.equal(before.model[key], tuned.model[key]), key
-    assert main(["eval", "--checkpoint", str(learnt / "latest.pt"), "--data", str(tiny_vmrd), "--format", "vmrd",
-                 "--split", "test", "--test-flips", "mirrors", "--json"]) == 0
-    assert "grasp_accuracy" in _json_of(capsys)
-    assert main(_finetune_args(tiny_vmrd, tmp_path / "cascade", init, 1, "--grasp-fine", "--model", "cascade")) == 2
-    assert main(_finetune_args(tiny_vmrd, tmp_path / "taught", init, 1, "--grasp-fine",
-                               "--grasp-distill-weight", "1")) == 2
-    assert "teacher's head sees no stride-8 features" in capsys.readouterr().err
