@@ -41,7 +41,7 @@ class GraspHead(nn.Module):
     fine_channels: > 0: also take stride-8 features (R, fine_channels, 2 gh, 2 gw)
         (``ModelConfig.grasp_fine``): ``fine`` maps them through a 3x3
         stride-2 convolution to ``channels``, ReLU and a 1x1 convolution that
-        starts at zero, and adds them to the blocks' input as ``height``.
+        starts at zero, and adds them to the blocks' input as the height branch does.
     """
 
     def __init__(self, in_channels: int, channels: int, block: type[nn.Module], num_blocks: int,
