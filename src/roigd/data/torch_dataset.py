@@ -26,7 +26,7 @@ import torch
 from torch.utils.data import Dataset
 
 from roigd.data.base import GraspDataset
-from roigd.data.transforms import AugmentConfig, SceneArrays, augment
+from roigd.data.transforms import AugmentConfig, SceneArrays, augment, rgb_tensor
 from roigd.errors import DataError
 from roigd.geometry import as_grasps
 from roigd.records import Sample
@@ -122,7 +122,7 @@ def compose_input(image: np.ndarray, depth: np.ndarray | None, mode: str, keep_d
     """
     if mode not in INPUT_MODES:
         raise ValueError(f"unknown input mode {mode!r} (known: {', '.join(INPUT_MODES)})")
-    rgb = torch.from_numpy(np.array(image, dtype=np.float32)).permute(2, 0, 1) / 255.0  # a copy: input may be read-only
+    rgb = rgb_tensor(image)
     if mode == "rgb" and not keep_depth:
         return rgb
     if depth is None:

@@ -16,12 +16,15 @@ see :mod:`roigd.records`); grasps ``(G, 5)`` are ``x, y, w, h, theta``
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 from PIL import Image
 
 from roigd.geometry import hflip_grasps, rot90_grasps, scale_grasps
+
+if TYPE_CHECKING:
+    import torch
 
 
 @dataclass(frozen=True)
@@ -161,6 +164,14 @@ def resize(scene: SceneArrays, scale: float) -> SceneArrays:
     )
 
 
+def rgb_tensor(image: np.ndarray) -> torch.Tensor:
+    """uint8 RGB (H, W, 3) -> a float32 tensor (3, H, W) in [0, 1], always a copy (the array may be read-only,
+    as ``np.asarray`` of a PIL image is, which torch would warn of wrapping)."""
+    import torch  # here, so that importing this module (for AugmentConfig) stays light
+
+    return torch.from_numpy(np.array(image, dtype=np.float32)).permute(2, 0, 1) / 255.0
+
+
 def photometric(scene: SceneArrays, rng: np.random.Generator, config: AugmentConfig) -> SceneArrays:
     """Random brightness, contrast, saturation and hue of the RGB image only.
 
@@ -171,7 +182,7 @@ def photometric(scene: SceneArrays, rng: np.random.Generator, config: AugmentCon
     from torchvision.transforms.v2 import functional as TF
 
     factors = rng.uniform(-1.0, 1.0, size=4)
-    image = torch.from_numpy(np.array(scene.image, dtype=np.float32)).permute(2, 0, 1) / 255.0  # read-only too
+    image = rgb_tensor(scene.image)
     image = TF.adjust_brightness(image, 1.0 + config.brightness * float(factors[0]))
     image = TF.adjust_contrast(image, 1.0 + config.contrast * float(factors[1]))
     image = TF.adjust_saturation(image, 1.0 + config.saturation * float(factors[2]))

@@ -170,7 +170,7 @@ class ROIGD(GeneralizedRCNN):
         each view; None for a head that sees nothing else (a teacher).
         """
         def outputs(flip: str | None) -> tuple[Tensor, Tensor]:
-            inputs = {} if extra is None or not extra.any else extra.pooled(rois, image_sizes, flip)
+            inputs = {} if extra is None else extra.pooled(rois, image_sizes, flip)
             if flip is None:
                 return head(pooled, **inputs)
             return head(views.pooled(self.roi_heads.box_roi_pool, FEATURE_NAME, rois, image_sizes, flip), **inputs)
