@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from roigd.model.config import ModelConfig
+from roigd.model.config import GRASP_BRANCHES, ModelConfig
 from roigd.model.factory import build_model
 
 SIZE = 128
@@ -70,7 +70,7 @@ def synthetic_scene(boxes: list[tuple[float, float, float, float]], labels: list
     return torch.from_numpy(image), target
 
 
-BRANCH_KEYS = {"grasp_depth": ".height.", "grasp_fine": ".fine."}
+BRANCH_KEYS = {branch.field: f".{branch.module}." for branch in GRASP_BRANCHES}
 """The state dict marker of each optional grasp-head branch, by its ModelConfig flag."""
 
 

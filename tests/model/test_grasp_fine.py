@@ -94,7 +94,7 @@ def test_training_gives_finite_losses_that_reach_the_branch(scenes) -> None:
 
 def test_only_roigd_takes_it_and_the_head_says_what_it_lacks(make_config) -> None:
     for kind in ("fcgn", "cascade", "faster-rcnn"):
-        with pytest.raises(UsageError, match="stride-8 input .* is ROI-GD's; this is a"):
+        with pytest.raises(UsageError, match="stride-8 features input .* is ROI-GD's; this is a"):
             build_model(kind, 2, make_config(grasp_fine=True))
     _, fine = branch_pair("grasp_fine")
     channels = fine.grasp_head.fine[0].in_channels

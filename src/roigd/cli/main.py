@@ -14,7 +14,7 @@ from roigd.errors import RoigdError
 #: which adds its parser and sets ``func`` to a callable taking the parsed args
 #: and returning an exit code (0 on success).
 SUBCOMMANDS = ("score", "compare", "show", "synth", "synth_verify", "synth_relabel", "train", "eval", "bench",
-               "predict", "demo", "sim_grasp", "export", "combine", "average", "calibrate")
+               "predict", "demo", "sim_grasp", "export", "combine", "average", "ensemble", "calibrate")
 
 EXIT_ERROR = 2
 

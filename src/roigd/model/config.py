@@ -29,6 +29,26 @@ GRASP_TEST_ROIS = ("proposal", "box")
 TEST_MIRRORS = ("h", "v", "hv")
 TEST_FLIPS = TEST_MIRRORS + ("t", "ht", "vt", "hvt")
 
+
+@dataclass(frozen=True)
+class GraspBranch:
+    """An optional branch of ROI-GD's grasp head (beyond the paper, off by default).
+
+    field: its :class:`ModelConfig` flag; option: ``roigd train``'s option;
+    module: its :class:`roigd.model.grasp_head.GraspHead` attribute (state
+    dict keys ``grasp_head.<module>.*``); input: what it sees, in words.
+    """
+
+    field: str
+    option: str
+    module: str
+    input: str
+
+
+GRASP_BRANCHES = (GraspBranch("grasp_depth", "--grasp-depth", "height", "depth"),
+                  GraspBranch("grasp_fine", "--grasp-fine", "fine", "stride-8 features"))
+"""The grasp head's optional branches: each starts at zero, so a head given one starts with its old outputs."""
+
 #: ImageNet statistics of the RGB channels (torchvision's).
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -154,6 +174,13 @@ class ModelConfig:
             convolution, ReLU, 1x1 convolution starting at zero) added to its
             input (:class:`roigd.model.grasp_head.GraspHead`): details of a
             few pixels that C4 (stride 16) blurs. Needs no depth.
+        grasp_heads: 1 (the paper) or more (beyond it, ROI-GD only): an
+            ensemble of grasp heads on one detector (``roigd ensemble``,
+            :mod:`roigd.train.ensemble`); at inference each runs on the kept
+            ROIs and their class logits and deltas are averaged anchor by
+            anchor before decoding (one more grasp-head pass per head, no
+            other work). For inference only: a network with more than one is
+            not trained.
         grasp_test_flips: ``()`` (off, the paper) or some of ``"h"``, ``"v"``,
             ``"hv"`` (mirrors) and ``"t"``, ``"ht"``, ``"vt"``, ``"hvt"``
             (the same, then x and y swapped; need an even
@@ -248,6 +275,7 @@ class ModelConfig:
     grasp_min_height: float | None = None
     grasp_depth: bool = False
     grasp_fine: bool = False
+    grasp_heads: int = 1
     grasp_test_flips: tuple[str, ...] = ()
     box_test_flips: tuple[str, ...] = ()
     grasp_test_rois: int = 1
@@ -268,7 +296,7 @@ class ModelConfig:
         _check_choice("grasp_test_roi", self.grasp_test_roi, GRASP_TEST_ROIS)
         for name in ("min_size", "max_size", "size_divisible", "roi_size", "grasp_angles",
                      "detections_per_img", "grasp_top_k", "fcgn_top_k",
-                     "rpn_post_nms_top_n_test", "rpn_post_nms_top_n_train", "grasp_test_rois"):
+                     "rpn_post_nms_top_n_test", "rpn_post_nms_top_n_train", "grasp_test_rois", "grasp_heads"):
             if int(getattr(self, name)) < 1:
                 raise UsageError(f"model config: {name} must be >= 1, got {getattr(self, name)}")
         if self.grasp_head_channels is not None and self.grasp_head_channels < 4:

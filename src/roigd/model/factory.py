@@ -28,7 +28,7 @@ from torch import nn
 
 from roigd.errors import UsageError
 from roigd.model.cascade import Cascade
-from roigd.model.config import MODEL_KINDS, ModelConfig
+from roigd.model.config import GRASP_BRANCHES, MODEL_KINDS, ModelConfig
 from roigd.model.faster_rcnn import FasterRCNNDetector
 from roigd.model.fcgn import FCGN
 from roigd.model.roigd_net import ROIGD
@@ -50,8 +50,11 @@ def build_model(kind: str, num_classes: int, config: ModelConfig | None = None,
         raise UsageError(f"unknown model {kind!r}; choose one of {', '.join(MODEL_KINDS)}")
     if num_classes < 1 and kind != "fcgn":
         raise UsageError(f"model {kind!r} needs at least one foreground class, got {num_classes}")
-    if config.grasp_depth and kind != "roigd":
-        raise UsageError(f"the grasp head's depth input (--grasp-depth) is ROI-GD's; this is a {kind} network")
-    if config.grasp_fine and kind != "roigd":
-        raise UsageError(f"the grasp head's stride-8 input (--grasp-fine) is ROI-GD's; this is a {kind} network")
+    for branch in GRASP_BRANCHES:
+        if getattr(config, branch.field) and kind != "roigd":
+            raise UsageError(f"the grasp head's {branch.input} input ({branch.option}) is ROI-GD's; this is a "
+                             f"{kind} network")
+    if config.grasp_heads > 1 and kind != "roigd":
+        raise UsageError(f"an ensemble of grasp heads (grasp_heads {config.grasp_heads}) is ROI-GD's; this is a "
+                         f"{kind} network")
     return _BUILDERS[kind](num_classes, config, load_weights).to(memory_format=torch.channels_last)

@@ -8,6 +8,9 @@ outputs may be averaged over mirror images of the input
 the grasp head's class scores over several ROIs of each object
 (``grasp_test_rois``: :mod:`roigd.model.roi_votes`); the grasp head may see
 each detection's refined box instead of its proposal (``grasp_test_roi``).
+With ``grasp_heads`` > 1 (an ensemble, :mod:`roigd.train.ensemble`; for
+inference only) every head runs on the kept ROIs and their outputs are
+averaged: ``grasp_head`` and ``extra_grasp_heads``.
 
 Shape shorthand: B images, N objects of an image, G grasps, R ROIs,
 S = ``roi_size``, k angles, A = S * S * k grasp anchors per ROI,
@@ -46,7 +49,7 @@ from __future__ import annotations
 from functools import partial
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 from torchvision.models.detection.generalized_rcnn import GeneralizedRCNN
 from torchvision.models.detection.roi_heads import fastrcnn_loss
 
@@ -76,10 +79,13 @@ class ROIGD(GeneralizedRCNN):
         self.config = config
         c4 = parts.backbone_parts.c4_channels
         fine = parts.backbone_parts.fine_channels if config.grasp_fine else 0
-        self.grasp_head = GraspHead(c4, config.grasp_width(c4), parts.backbone_parts.block,
-                                    config.grasp_residual_blocks, config.grasp_angles,
-                                    norm_layer_factory(config.head_norm_layer), height_input=config.grasp_depth,
-                                    fine_channels=fine)
+        def new_grasp_head() -> GraspHead:
+            return GraspHead(c4, config.grasp_width(c4), parts.backbone_parts.block, config.grasp_residual_blocks,
+                             config.grasp_angles, norm_layer_factory(config.head_norm_layer),
+                             height_input=config.grasp_depth, fine_channels=fine)
+
+        self.grasp_head = new_grasp_head()
+        self.extra_grasp_heads = nn.ModuleList(new_grasp_head() for _ in range(config.grasp_heads - 1))
         self._fine_index = parts.backbone_parts.fine_index if config.grasp_fine else None
         self.coder = GraspCoder(config.grasp_anchor_size, config.grasp_angles, config.grasp_target_std)
         self.grid = (config.roi_size, config.roi_size)
@@ -92,6 +98,9 @@ class ROIGD(GeneralizedRCNN):
     def forward(self, images: list[Tensor], targets: list[dict[str, Tensor]] | None = None):
         """Losses (training) or per-image detections with grasps (eval); see the module docstring."""
         if self.training:
+            if len(self.extra_grasp_heads):
+                raise RoigdError(f"an ensemble of {self.config.grasp_heads} grasp heads (grasp_heads) is for "
+                                 "inference; train its members one by one and join them with roigd ensemble")
             check_targets(targets, self.num_classes, need_grasps=True)
         original_sizes = [(int(img.shape[-2]), int(img.shape[-1])) for img in images]
         image_list, targets = self.transform(images, targets)
@@ -177,6 +186,18 @@ class ROIGD(GeneralizedRCNN):
 
         return flip_averaged(outputs, partial(unflip_head_output, grid=self.grid), flips)
 
+    def _heads_averaged(self, pooled: Tensor, rois: list[Tensor], image_sizes: list[tuple[int, int]],
+                        views: MirrorViews, extra: GraspInputs | None) -> tuple[Tensor, Tensor]:
+        """The class logits (R, A, 2) and deltas (R, A, 5) of every grasp head (``grasp_heads``: ``grasp_head``
+        and ``extra_grasp_heads``), each averaged over ``grasp_test_flips`` (:meth:`_head_over_views`), then
+        averaged over the heads."""
+        outputs = [self._head_over_views(head, pooled, rois, image_sizes, views, self.config.grasp_test_flips, extra)
+                   for head in (self.grasp_head, *self.extra_grasp_heads)]
+        if len(outputs) == 1:
+            return outputs[0]
+        return (torch.stack([logits for logits, _ in outputs]).mean(0),
+                torch.stack([deltas for _, deltas in outputs]).mean(0))
+
     def _backbone_maps(self, batch: Tensor) -> dict[str, Tensor]:
         """C4 and (``grasp_fine``) the stride-8 map of ``batch``: :func:`backbone_maps`."""
         return backbone_maps(self.backbone, batch, self._fine_index)
@@ -201,8 +222,7 @@ class ROIGD(GeneralizedRCNN):
         """
         counts = [d.boxes.shape[0] for d in detections]
         rois, pooled = self._grasp_rois(features, pooled, proposals, detections, image_sizes)
-        class_logits, deltas = self._head_over_views(self.grasp_head, pooled, list(rois.split(counts)),
-                                                     image_sizes, views, self.config.grasp_test_flips, extra)
+        class_logits, deltas = self._heads_averaged(pooled, list(rois.split(counts)), image_sizes, views, extra)
         anchors = self.coder.anchors(rois, self.grid)
         if self.config.grasp_test_rois > 1:
             class_logits = self._roi_votes(features, views, proposals, detections, image_sizes, anchors,
@@ -246,8 +266,7 @@ class ROIGD(GeneralizedRCNN):
         real = torch.cat([c[1] for c in chosen])
         per_image = [rois[is_real] for rois, is_real in chosen]  # (n_i, 4) each, detection by detection
         pooled = self.roi_heads.box_roi_pool(features, per_image, image_sizes)
-        real_logits, _ = self._head_over_views(self.grasp_head, pooled, per_image, image_sizes, views,
-                                               self.config.grasp_test_flips, extra)
+        real_logits, _ = self._heads_averaged(pooled, per_image, image_sizes, views, extra)
         votes = class_logits.new_zeros((*other_rois.shape[:2], *class_logits.shape[1:]))  # (N, M', A, 2)
         votes[real] = real_logits
         return voted_logits(class_logits, anchors, votes, other_rois, real, self.grid)

@@ -7,8 +7,8 @@ test time. :func:`average_checkpoints` writes ``(1 - weight) * A + weight * B``
 for every floating-point tensor of the chosen parts and keeps A's everywhere
 else (and A's integer buffers). A and B must be the same network: model kind,
 classes, parameter names and shapes, and model settings except the fields
-that only shape training (:data:`TRAINING_ONLY_FIELDS`) and the grasp-score
-calibration; the result takes A's settings, calibration included. The
+that only shape training and the grasp-score calibration
+(:data:`roigd.train.combine.TRAINING_ONLY_FIELDS`); the result takes A's settings, calibration included. The
 calibration was fitted to A's scores, so fit it again with ``roigd calibrate``.
 """
 
@@ -20,12 +20,9 @@ from pathlib import Path
 from roigd.errors import DataError, UsageError
 from roigd.model.config import first_difference
 from roigd.train.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from roigd.train.combine import GRASP_TRAINING_FIELDS
+from roigd.train.combine import TRAINING_ONLY_FIELDS
 from roigd.train.config import TRAIN_ONLY_PARTS
-
-TRAINING_ONLY_FIELDS = (*GRASP_TRAINING_FIELDS, "grasp_rank_weight", "grasp_distill_weight", "grasp_distill_flips",
-                        "grasp_score_calibration")
-"""Model-config fields in which A and B may differ (A's are kept)."""
+from roigd.train.ensemble import refuse_ensemble
 
 AVERAGE_PARTS = ("all", *TRAIN_ONLY_PARTS)
 """What may be averaged: every tensor, or the submodules of a ``--train-only`` choice."""
@@ -83,6 +80,8 @@ def average_checkpoints(a_path: str | Path, b_path: str | Path, target: str | Pa
         raise UsageError(f"the weight of the second checkpoint must lie in [0, 1], got {weight}")
     prefixes = _prefixes(parts)
     a, b = load_checkpoint(a_path), load_checkpoint(b_path)
+    for checkpoint, path in ((a, a_path), (b, b_path)):
+        refuse_ensemble(checkpoint, path, "roigd average")
     _check_same_network(a, b, b_path)
     chosen = [key for key in a.model if prefixes is None or key.startswith(prefixes)]
     if not chosen:

@@ -26,6 +26,11 @@ from roigd.train.checkpoint import Checkpoint, load_checkpoint, model_from_check
 GRASP_TRAINING_FIELDS = ("grasp_positive_angle", "grasp_hard_negative_ratio", "grasp_ignore_near",
                          "grasp_positive_iou", "grasp_loss_weight", "grasp_reg_weight")
 
+#: Model-config fields in which two fine-tunes of one network may differ and still be one network (a weight
+#: average, :mod:`roigd.train.average`; an ensemble, :mod:`roigd.train.ensemble`): training and calibration only.
+TRAINING_ONLY_FIELDS = (*GRASP_TRAINING_FIELDS, "grasp_rank_weight", "grasp_distill_weight", "grasp_distill_flips",
+                        "grasp_score_calibration")
+
 #: The parts of a cascade: network kind and state-dict key prefix.
 PARTS = {"detector": ("faster-rcnn", "detector."), "grasper": ("fcgn", "grasper.")}
 

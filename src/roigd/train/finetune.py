@@ -27,10 +27,11 @@ from roigd.data.base import GraspDataset
 from roigd.data.torch_dataset import LabelMap
 from roigd.errors import DataError, UsageError
 from roigd.model.backbone import widen_rgb_weight
-from roigd.model.config import ModelConfig
+from roigd.model.config import GRASP_BRANCHES, ModelConfig
 from roigd.model.factory import build_model
 from roigd.train.checkpoint import Checkpoint, load_checkpoint
 from roigd.train.combine import PARTS, part_state
+from roigd.train.ensemble import refuse_ensemble
 
 
 def initial_state(checkpoint: Checkpoint, kind: str, path: str | Path) -> dict:
@@ -97,7 +98,7 @@ def without_grasp_head(state: dict[str, torch.Tensor], model: nn.Module) -> dict
     return {**{k: v for k, v in state.items() if not k.startswith(GRASP_HEAD_PREFIX)}, **own}
 
 
-NEW_BRANCH_PREFIXES = ("grasp_head.height.", "grasp_head.fine.")
+NEW_BRANCH_PREFIXES = tuple(f"{GRASP_HEAD_PREFIX}{branch.module}." for branch in GRASP_BRANCHES)
 """State dict prefixes of the grasp head's optional branches: ``grasp_depth``'s height, ``grasp_fine``'s features."""
 
 
@@ -123,6 +124,7 @@ def load_init(path: str | Path, kind: str, model: nn.Module, device: torch.devic
     checkpoint's, ``model`` keeps its own (new) grasp head (:func:`without_grasp_head`).
     """
     ckpt = load_checkpoint(path, map_location=device)
+    refuse_ensemble(ckpt, path, "--init")
     state = initial_state(ckpt, kind, path)
     if ckpt.model_config.get("input_mode", "rgb") == "rgb":
         state = with_depth_filters(state, model)
@@ -140,6 +142,7 @@ def load_grasp_teacher(path: str | Path, kind: str, device: torch.device) -> nn.
     (:func:`roigd.model.distill.frozen_teacher`).
     """
     ckpt = load_checkpoint(path, map_location=device)
+    refuse_ensemble(ckpt, path, "a distillation teacher")
     state = initial_state(ckpt, kind, path)
     config = ModelConfig.from_dict(ckpt.model_config)
     network = build_model(kind, LabelMap.from_dict(ckpt.label_map).num_classes, config, load_weights=False)

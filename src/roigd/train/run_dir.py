@@ -21,7 +21,7 @@ from typing import Any
 from roigd.data.torch_dataset import LabelMap
 from roigd.errors import DataError, UsageError
 from roigd.fileio import atomic_write_text
-from roigd.model.config import ModelConfig
+from roigd.model.config import GRASP_BRANCHES, ModelConfig
 from roigd.train.config import TRAIN_ONLY_KINDS, TrainConfig
 
 RUN_FILE = "run.json"
@@ -62,11 +62,10 @@ class RunSpec:
         if self.model_config.grasp_distill_weight > 0 and (self.model_kind != "roigd" or self.init is None):
             raise UsageError("--grasp-distill-weight distils the grasp head of the --init checkpoint into a roigd "
                              "network: it needs --init and --model roigd")
-        for flag, field, what in (("--grasp-depth", "grasp_depth", "depth"),
-                                  ("--grasp-fine", "grasp_fine", "stride-8 features")):
-            if getattr(self.model_config, field) and self.model_config.grasp_distill_weight > 0:
-                raise UsageError(f"--grasp-distill-weight with {flag} is not supported: the teacher's head "
-                                 f"sees no {what}")
+        for branch in GRASP_BRANCHES:
+            if getattr(self.model_config, branch.field) and self.model_config.grasp_distill_weight > 0:
+                raise UsageError(f"--grasp-distill-weight with {branch.option} is not supported: the teacher's head "
+                                 f"sees no {branch.input}")
         if self.model_config.grasp_distill_flips and not self.model_config.grasp_distill_weight > 0:
             raise UsageError("--grasp-distill-flips averages the teacher of --grasp-distill-weight over views: "
                              "it needs --grasp-distill-weight > 0")
