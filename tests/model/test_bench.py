@@ -88,3 +88,17 @@ def test_fcgn_grasp_head_width_of_its_own() -> None:
     assert narrow.gflops["fcgn"] < same.gflops["fcgn"] and narrow.gflops["cascade"] < same.gflops["cascade"]
     info = narrow.to_dict()
     assert info["grasp_head_channels"] == 32 and info["fcgn_grasp_head_channels"] == 16
+
+
+def test_the_stride_8_branch_is_roigds_alone(capsys) -> None:
+    fine = BenchSettings(width=96, height=64, proposals=8, objects=2, runs=1, warmup=0, threads=1, grasp_fine=True)
+    assert fine.model_config_for("roigd").grasp_fine
+    assert not any(fine.model_config_for(kind).grasp_fine for kind in ("faster-rcnn", "fcgn", "cascade"))
+    with_branch = run_benchmark(fine)
+    plain = run_benchmark(BenchSettings(width=96, height=64, proposals=8, objects=2, runs=1, warmup=0, threads=1))
+    assert with_branch.gflops["roigd"] > plain.gflops["roigd"]
+    assert with_branch.gflops["cascade"] == pytest.approx(plain.gflops["cascade"])
+    assert with_branch.to_dict()["grasp_fine"] and not plain.to_dict()["grasp_fine"]
+    assert main(["bench", "--size", "96x64", "--runs", "1", "--proposals", "8", "--objects", "2", "--threads", "1",
+                 "--grasp-fine"]) == 0
+    assert "ROI-GD's with the stride-8 branch" in capsys.readouterr().out

@@ -40,6 +40,9 @@ def register(subparsers) -> None:
     parser.add_argument("--fcgn-grasp-channels", type=int, default=None,
                         help="width of FCGN's grasp head (alone and in the cascade) where it differs from "
                              "ROI-GD's (default: --grasp-channels)")
+    parser.add_argument("--grasp-fine", action="store_true",
+                        help="ROI-GD's grasp head also sees the stride-8 features, as the shipped model's does "
+                             "(the other networks have no such branch)")
     parser.add_argument("--norm", choices=NORM_LAYERS, default=None, help="normalisation layers")
     parser.add_argument("--min-size", type=int, default=None, help="resize the shorter side to this")
     parser.add_argument("--max-size", type=int, default=None, help="longest side after resizing")
@@ -91,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
                              base=get_preset(args.preset).model if args.preset else None,
                              backbone=args.backbone, object_head=args.object_head, proposals=args.proposals,
                              grasp_channels=args.grasp_channels,
-                             fcgn_grasp_channels=args.fcgn_grasp_channels, norm_layer=args.norm,
+                             fcgn_grasp_channels=args.fcgn_grasp_channels, grasp_fine=args.grasp_fine,
+                             norm_layer=args.norm,
                              min_size=args.min_size, max_size=args.max_size, objects=args.objects,
                              runs=args.runs, threads=args.threads, seed=args.seed,
                              fold_batch_norm=args.fold_bn)
@@ -151,7 +155,8 @@ def _report(result: BenchResult) -> str:
              format_table(["ratio", "value"], [[k, v] for k, v in result.ratios.items()]), "",
              f"{info['size']} input (network {info['network_input']}), {info['backbone']}, "
              f"{info['object_head']} object head, {info['proposals']} proposals, grasp head width "
-             f"{info['grasp_head_channels'] or 'C4'}{_fcgn_width(info)}, {info['norm_layer']}; "
+             f"{info['grasp_head_channels'] or 'C4'}{_fcgn_width(info)}"
+             + (", ROI-GD's with the stride-8 branch" if info["grasp_fine"] else "") + f", {info['norm_layer']}; "
              f"grasp head on {result.grasp_rois} kept ROIs; {info['threads']} threads, median of {info['runs']} runs"
              + ("; frozen batch norm folded" if info["fold_batch_norm"] else "")]
     return "\n".join(lines)
