@@ -41,9 +41,10 @@ SETS: dict[str, tuple[str, list[str]]] = {
     "val41": ("synth-val41", ["--scenes", "300", "--seed", "41", "--overlap", "high"]),
     "single": ("synth-single", ["--scenes", "200", "--seed", "4", "--objects", "1-1", "--overlap", "none"]),
     "single-v2": ("synth-single-v2", ["--scenes", "200", "--seed", "11", "--objects", "1-1", "--overlap", "none"]),
+    "single61": ("synth-single61", ["--scenes", "600", "--seed", "61", "--objects", "1-1", "--overlap", "none"]),
     "val-single": ("synth-val-single", ["--scenes", "500", "--seed", "7", "--objects", "1-1", "--overlap", "none"]),
 }
-DEFAULT_SETS = "test,test-v2,seed21,single,single-v2"
+DEFAULT_SETS = "test,test-v2,seed21,single,single-v2,single61"
 ROWS = ("map_grasp", "found_grasp_accuracy", "grasp_accuracy", "covered_grasp_accuracy", "free_grasp_accuracy")
 
 
