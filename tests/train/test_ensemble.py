@@ -145,6 +145,8 @@ def test_members_that_are_not_one_detectors_heads_are_refused_before_writing(tmp
     for other, message in cases:
         with pytest.raises(DataError, match=message.replace("*", r"\S*")):
             ensemble_checkpoints([a, other], out)
+    with pytest.raises(DataError, match="fcgn.pt: holds a fcgn network"):
+        ensemble_checkpoints([tmp_path / "fcgn.pt", a], out)
     with pytest.raises(UsageError, match="at least two checkpoints, got 1"):
         ensemble_checkpoints([a], out)
     assert not out.exists()

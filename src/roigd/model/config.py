@@ -45,6 +45,9 @@ class GraspBranch:
     input: str
 
 
+GRASP_HEAD_PREFIX = "grasp_head."
+"""State dict prefix of ROI-GD's (and FCGN's) grasp head; an ensemble's other heads are ``extra_grasp_heads.<i>.``."""
+
 GRASP_BRANCHES = (GraspBranch("grasp_depth", "--grasp-depth", "height", "depth"),
                   GraspBranch("grasp_fine", "--grasp-fine", "fine", "stride-8 features"))
 """The grasp head's optional branches: each starts at zero, so a head given one starts with its old outputs."""

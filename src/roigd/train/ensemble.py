@@ -31,14 +31,13 @@ from pathlib import Path
 import torch
 
 from roigd.errors import DataError, UsageError
-from roigd.model.config import GRASP_BRANCHES, ModelConfig, first_difference
+from roigd.model.config import GRASP_BRANCHES, GRASP_HEAD_PREFIX, ModelConfig, first_difference
 from roigd.train.checkpoint import Checkpoint, load_checkpoint, model_from_checkpoint, save_checkpoint
 from roigd.train.combine import TRAINING_ONLY_FIELDS
 
 BRANCH_FIELDS = tuple(branch.field for branch in GRASP_BRANCHES)
 """The flags of the grasp head's optional branches: a member without one gets it at zero."""
 
-HEAD_PREFIX = "grasp_head."
 EXTRA_PREFIX = "extra_grasp_heads."
 
 
@@ -54,7 +53,7 @@ class Ensembled:
 def head_states(checkpoint: Checkpoint) -> list[dict[str, torch.Tensor]]:
     """The grasp heads of a ``roigd`` checkpoint, each as a state dict without its prefix, first head first."""
     count = int(checkpoint.model_config.get("grasp_heads", 1))
-    prefixes = [HEAD_PREFIX] + [f"{EXTRA_PREFIX}{i}." for i in range(count - 1)]
+    prefixes = [GRASP_HEAD_PREFIX] + [f"{EXTRA_PREFIX}{i}." for i in range(count - 1)]
     return [{key[len(prefix):]: value for key, value in checkpoint.model.items() if key.startswith(prefix)}
             for prefix in prefixes]
 
@@ -68,12 +67,10 @@ def refuse_ensemble(checkpoint: Checkpoint, path: str | Path, use: str) -> None:
 
 
 def _shared(checkpoint: Checkpoint) -> dict[str, torch.Tensor]:
-    return {k: v for k, v in checkpoint.model.items() if not k.startswith((HEAD_PREFIX, EXTRA_PREFIX))}
+    return {k: v for k, v in checkpoint.model.items() if not k.startswith((GRASP_HEAD_PREFIX, EXTRA_PREFIX))}
 
 
 def _check_member(first: Checkpoint, member: Checkpoint, path: Path) -> None:
-    if member.model_kind != "roigd":
-        raise DataError(path, f"holds a {member.model_kind} network; an ensemble joins ROI-GD grasp heads")
     if member.label_map != first.label_map:
         raise DataError(path, "has other classes than the first member")
     differ = first_difference(first.model_config, member.model_config,
@@ -105,6 +102,9 @@ def ensemble_checkpoints(paths: list[str | Path], target: str | Path) -> Ensembl
     if len(paths) < 2:
         raise UsageError(f"an ensemble needs at least two checkpoints, got {len(paths)}")
     members = [load_checkpoint(p) for p in paths]
+    for member, path in zip(members, paths):
+        if member.model_kind != "roigd":
+            raise DataError(path, f"holds a {member.model_kind} network; an ensemble joins ROI-GD grasp heads")
     first = members[0]
     for member, path in zip(members[1:], paths[1:]):
         _check_member(first, member, path)
@@ -118,7 +118,7 @@ def ensemble_checkpoints(paths: list[str | Path], target: str | Path) -> Ensembl
     like = {key: value for head in reversed(heads) for key, value in head.items()}  # every key of any head
     state, zero_filled = dict(_shared(first)), 0
     for i, head in enumerate(heads):
-        prefix = HEAD_PREFIX if i == 0 else f"{EXTRA_PREFIX}{i - 1}."
+        prefix = GRASP_HEAD_PREFIX if i == 0 else f"{EXTRA_PREFIX}{i - 1}."
         for key, template in like.items():
             state[prefix + key] = head[key] if key in head else torch.zeros_like(template)
             zero_filled += key not in head

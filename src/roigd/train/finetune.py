@@ -27,7 +27,7 @@ from roigd.data.base import GraspDataset
 from roigd.data.torch_dataset import LabelMap
 from roigd.errors import DataError, UsageError
 from roigd.model.backbone import widen_rgb_weight
-from roigd.model.config import GRASP_BRANCHES, ModelConfig
+from roigd.model.config import GRASP_BRANCHES, GRASP_HEAD_PREFIX, ModelConfig
 from roigd.model.factory import build_model
 from roigd.train.checkpoint import Checkpoint, load_checkpoint
 from roigd.train.combine import PARTS, part_state
@@ -87,9 +87,6 @@ def with_depth_filters(state: dict[str, torch.Tensor], model: nn.Module) -> dict
                 and value.shape[0] == target.shape[0] and value.shape[2:] == target.shape[2:]):
             out[key] = widen_rgb_weight(value, target.shape[1])
     return out
-
-
-GRASP_HEAD_PREFIX = "grasp_head."
 
 
 def without_grasp_head(state: dict[str, torch.Tensor], model: nn.Module) -> dict[str, torch.Tensor]:
