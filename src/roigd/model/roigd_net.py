@@ -164,15 +164,17 @@ class ROIGD(GeneralizedRCNN):
         if not self._teacher:
             raise RoigdError("grasp_distill_weight > 0 needs a teacher grasp head (set_grasp_teacher)")
         with torch.no_grad():
-            return self._head_over_views(self._teacher[0], pooled, rois, image_sizes, views,
+            return self._head_over_views((self._teacher[0],), pooled, rois, image_sizes, views,
                                          self.config.grasp_distill_flips)
 
-    def _head_over_views(self, head: GraspHead, pooled: Tensor, rois: list[Tensor], image_sizes: list[tuple[int, int]],
-                         views: MirrorViews, flips: tuple[str, ...],
+    def _head_over_views(self, heads: tuple[GraspHead, ...], pooled: Tensor, rois: list[Tensor],
+                         image_sizes: list[tuple[int, int]], views: MirrorViews, flips: tuple[str, ...],
                          extra: GraspInputs | None = None) -> tuple[Tensor, Tensor]:
-        """``head``'s class logits (R, A, 2) and deltas (R, A, 5) on R ROIs, averaged over the input and ``flips``.
+        """The mean of ``heads``' class logits (R, A, 2) and deltas (R, A, 5) on R ROIs, averaged over the input
+        and ``flips``.
 
-        pooled (R, C4, S, S): the ROIs' features in the input; rois: the same
+        heads: one grasp head, or an ensemble's (``grasp_heads``: :attr:`_grasp_heads`), all run on each view's
+        inputs pooled once. pooled (R, C4, S, S): the ROIs' features in the input; rois: the same
         R ROIs per image of the batch, pooled again in each view of ``views``
         (:func:`flip_averaged`, :func:`unflip_head_output`); ``extra``: what
         else the head sees (``grasp_depth``, ``grasp_fine``), pooled alike in
@@ -180,23 +182,16 @@ class ROIGD(GeneralizedRCNN):
         """
         def outputs(flip: str | None) -> tuple[Tensor, Tensor]:
             inputs = {} if extra is None else extra.pooled(rois, image_sizes, flip)
-            if flip is None:
-                return head(pooled, **inputs)
-            return head(views.pooled(self.roi_heads.box_roi_pool, FEATURE_NAME, rois, image_sizes, flip), **inputs)
+            features = pooled if flip is None else views.pooled(self.roi_heads.box_roi_pool, FEATURE_NAME, rois,
+                                                                  image_sizes, flip)
+            return mean_outputs([head(features, **inputs) for head in heads])
 
         return flip_averaged(outputs, partial(unflip_head_output, grid=self.grid), flips)
 
-    def _heads_averaged(self, pooled: Tensor, rois: list[Tensor], image_sizes: list[tuple[int, int]],
-                        views: MirrorViews, extra: GraspInputs | None) -> tuple[Tensor, Tensor]:
-        """The class logits (R, A, 2) and deltas (R, A, 5) of every grasp head (``grasp_heads``: ``grasp_head``
-        and ``extra_grasp_heads``), each averaged over ``grasp_test_flips`` (:meth:`_head_over_views`), then
-        averaged over the heads."""
-        outputs = [self._head_over_views(head, pooled, rois, image_sizes, views, self.config.grasp_test_flips, extra)
-                   for head in (self.grasp_head, *self.extra_grasp_heads)]
-        if len(outputs) == 1:
-            return outputs[0]
-        return (torch.stack([logits for logits, _ in outputs]).mean(0),
-                torch.stack([deltas for _, deltas in outputs]).mean(0))
+    @property
+    def _grasp_heads(self) -> tuple[GraspHead, ...]:
+        """``grasp_head`` and, for an ensemble (``grasp_heads`` > 1), ``extra_grasp_heads``."""
+        return (self.grasp_head, *self.extra_grasp_heads)
 
     def _backbone_maps(self, batch: Tensor) -> dict[str, Tensor]:
         """C4 and (``grasp_fine``) the stride-8 map of ``batch``: :func:`backbone_maps`."""
@@ -222,7 +217,8 @@ class ROIGD(GeneralizedRCNN):
         """
         counts = [d.boxes.shape[0] for d in detections]
         rois, pooled = self._grasp_rois(features, pooled, proposals, detections, image_sizes)
-        class_logits, deltas = self._heads_averaged(pooled, list(rois.split(counts)), image_sizes, views, extra)
+        class_logits, deltas = self._head_over_views(self._grasp_heads, pooled, list(rois.split(counts)), image_sizes,
+                                                     views, self.config.grasp_test_flips, extra)
         anchors = self.coder.anchors(rois, self.grid)
         if self.config.grasp_test_rois > 1:
             class_logits = self._roi_votes(features, views, proposals, detections, image_sizes, anchors,
@@ -266,10 +262,19 @@ class ROIGD(GeneralizedRCNN):
         real = torch.cat([c[1] for c in chosen])
         per_image = [rois[is_real] for rois, is_real in chosen]  # (n_i, 4) each, detection by detection
         pooled = self.roi_heads.box_roi_pool(features, per_image, image_sizes)
-        real_logits, _ = self._heads_averaged(pooled, per_image, image_sizes, views, extra)
+        real_logits, _ = self._head_over_views(self._grasp_heads, pooled, per_image, image_sizes, views,
+                                               self.config.grasp_test_flips, extra)
         votes = class_logits.new_zeros((*other_rois.shape[:2], *class_logits.shape[1:]))  # (N, M', A, 2)
         votes[real] = real_logits
         return voted_logits(class_logits, anchors, votes, other_rois, real, self.grid)
+
+
+def mean_outputs(outputs: list[tuple[Tensor, Tensor]]) -> tuple[Tensor, Tensor]:
+    """The mean of several grasp heads' (class logits, deltas) on the same anchors; one head's as they are."""
+    if len(outputs) == 1:
+        return outputs[0]
+    return (torch.stack([logits for logits, _ in outputs]).mean(0),
+            torch.stack([deltas for _, deltas in outputs]).mean(0))
 
 
 def split_per_image(rois: Tensor, pos: Tensor, proposals: list[Tensor]) -> list[Tensor]:
