@@ -19,10 +19,9 @@ from pathlib import Path
 
 from roigd.errors import DataError, UsageError
 from roigd.model.config import first_difference
-from roigd.train.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from roigd.train.checkpoint import Checkpoint, load_checkpoint, refuse_ensemble, save_checkpoint
 from roigd.train.combine import TRAINING_ONLY_FIELDS
 from roigd.train.config import TRAIN_ONLY_PARTS
-from roigd.train.ensemble import refuse_ensemble
 
 AVERAGE_PARTS = ("all", *TRAIN_ONLY_PARTS)
 """What may be averaged: every tensor, or the submodules of a ``--train-only`` choice."""
@@ -43,19 +42,31 @@ def _prefixes(parts: str) -> tuple[str, ...] | None:
     return None if parts == "all" else tuple(f"{name}." for name in TRAIN_ONLY_PARTS[parts])
 
 
+def check_same_settings(first: Checkpoint, other: Checkpoint, path: Path, ignore: tuple[str, ...],
+                        first_name: str) -> None:
+    """DataError naming ``path`` when ``other`` has other classes than ``first`` or model settings that differ
+    outside ``ignore``; ``first_name`` names ``first`` in the message ("the first checkpoint")."""
+    if first.label_map != other.label_map:
+        raise DataError(path, f"has other classes than {first_name}")
+    differ = first_difference(first.model_config, other.model_config, ignore=ignore)
+    if differ is not None:
+        name, first_value, value = differ
+        raise DataError(path, f"model config differs from {first_name}'s in {name} "
+                              f"({value!r} against {first_value!r}): not the same network")
+
+
+def check_same_keys(first: dict, other: dict, path: Path, first_name: str) -> None:
+    """DataError naming ``path`` when state dicts ``first`` and ``other`` hold other parameter names."""
+    if first.keys() != other.keys():
+        extra = sorted(set(first) ^ set(other))
+        raise DataError(path, f"has other parameters than {first_name} (first: {extra[0]})")
+
+
 def _check_same_network(a: Checkpoint, b: Checkpoint, b_path: Path) -> None:
     if a.model_kind != b.model_kind:
         raise DataError(b_path, f"holds a {b.model_kind} network, not {a.model_kind} like the first checkpoint")
-    if a.label_map != b.label_map:
-        raise DataError(b_path, "has other classes than the first checkpoint")
-    differ = first_difference(a.model_config, b.model_config, ignore=TRAINING_ONLY_FIELDS)
-    if differ is not None:
-        name, a_value, b_value = differ
-        raise DataError(b_path, f"model config differs from the first checkpoint's in {name} "
-                                f"({b_value!r} against {a_value!r}): not the same network")
-    if a.model.keys() != b.model.keys():
-        extra = sorted(set(a.model) ^ set(b.model))
-        raise DataError(b_path, f"has other parameters than the first checkpoint (first: {extra[0]})")
+    check_same_settings(a, b, b_path, TRAINING_ONLY_FIELDS, "the first checkpoint")
+    check_same_keys(a.model, b.model, b_path, "the first checkpoint")
     for key, value in a.model.items():
         if value.shape != b.model[key].shape or value.dtype != b.model[key].dtype:
             raise DataError(b_path, f"parameter {key} is {tuple(b.model[key].shape)} {b.model[key].dtype}, "

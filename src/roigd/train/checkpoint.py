@@ -177,6 +177,19 @@ def model_from_checkpoint(checkpoint: Checkpoint, source: str | Path | None = No
                        step=checkpoint.step, source=None if source is None else str(source))
 
 
+def grasp_head_count(checkpoint: Checkpoint) -> int:
+    """How many grasp heads a checkpoint's network holds (``ModelConfig.grasp_heads``; 1 in older files)."""
+    return int(checkpoint.model_config.get("grasp_heads", 1))
+
+
+def refuse_ensemble(checkpoint: Checkpoint, path: str | Path, use: str) -> None:
+    """DataError naming ``path`` when ``checkpoint`` holds an ensemble of grasp heads, which ``use`` cannot take."""
+    count = grasp_head_count(checkpoint)
+    if count > 1:
+        raise DataError(path, f"holds an ensemble of {count} grasp heads (roigd ensemble), which {use} cannot "
+                              "take; use one of its members")
+
+
 def load_model(path: str | Path, device: str | torch.device = "cpu", changes: dict | None = None) -> LoadedModel:
     """:func:`load_checkpoint` then :func:`model_from_checkpoint` (``changes``: see there)."""
     return model_from_checkpoint(load_checkpoint(path), source=path, device=device, changes=changes)

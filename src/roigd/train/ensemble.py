@@ -20,7 +20,7 @@ weights and biases, which adds exactly zero: the same head. A member that is
 itself an ensemble gives all its heads. The result takes the first member's
 settings (its grasp-score calibration too: fit it again with ``roigd
 calibrate``) and is for inference only: ``roigd train`` refuses to start
-from it (:func:`refuse_ensemble`).
+from it (:func:`roigd.train.checkpoint.refuse_ensemble`).
 """
 
 from __future__ import annotations
@@ -31,8 +31,9 @@ from pathlib import Path
 import torch
 
 from roigd.errors import DataError, UsageError
-from roigd.model.config import GRASP_BRANCHES, GRASP_HEAD_PREFIX, ModelConfig, first_difference
-from roigd.train.checkpoint import Checkpoint, load_checkpoint, model_from_checkpoint, save_checkpoint
+from roigd.model.config import GRASP_BRANCHES, GRASP_HEAD_PREFIX, ModelConfig
+from roigd.train.average import check_same_keys, check_same_settings
+from roigd.train.checkpoint import Checkpoint, grasp_head_count, load_checkpoint, model_from_checkpoint, save_checkpoint
 from roigd.train.combine import TRAINING_ONLY_FIELDS
 
 BRANCH_FIELDS = tuple(branch.field for branch in GRASP_BRANCHES)
@@ -52,18 +53,9 @@ class Ensembled:
 
 def head_states(checkpoint: Checkpoint) -> list[dict[str, torch.Tensor]]:
     """The grasp heads of a ``roigd`` checkpoint, each as a state dict without its prefix, first head first."""
-    count = int(checkpoint.model_config.get("grasp_heads", 1))
-    prefixes = [GRASP_HEAD_PREFIX] + [f"{EXTRA_PREFIX}{i}." for i in range(count - 1)]
+    prefixes = [GRASP_HEAD_PREFIX] + [f"{EXTRA_PREFIX}{i}." for i in range(grasp_head_count(checkpoint) - 1)]
     return [{key[len(prefix):]: value for key, value in checkpoint.model.items() if key.startswith(prefix)}
             for prefix in prefixes]
-
-
-def refuse_ensemble(checkpoint: Checkpoint, path: str | Path, use: str) -> None:
-    """DataError naming ``path`` when ``checkpoint`` holds an ensemble of grasp heads, which ``use`` cannot take."""
-    count = int(checkpoint.model_config.get("grasp_heads", 1))
-    if count > 1:
-        raise DataError(path, f"holds an ensemble of {count} grasp heads (roigd ensemble), which {use} cannot "
-                              "take; use one of its members")
 
 
 def _shared(checkpoint: Checkpoint) -> dict[str, torch.Tensor]:
@@ -71,17 +63,9 @@ def _shared(checkpoint: Checkpoint) -> dict[str, torch.Tensor]:
 
 
 def _check_member(first: Checkpoint, member: Checkpoint, path: Path) -> None:
-    if member.label_map != first.label_map:
-        raise DataError(path, "has other classes than the first member")
-    differ = first_difference(first.model_config, member.model_config,
-                              ignore=(*TRAINING_ONLY_FIELDS, *BRANCH_FIELDS, "grasp_heads"))
-    if differ is not None:
-        name, first_value, value = differ
-        raise DataError(path, f"model config differs from the first member's in {name} ({value!r} against "
-                              f"{first_value!r}): not the same network")
+    check_same_settings(first, member, path, (*TRAINING_ONLY_FIELDS, *BRANCH_FIELDS, "grasp_heads"), "the first member")
     ours, theirs = _shared(first), _shared(member)
-    if ours.keys() != theirs.keys():
-        raise DataError(path, f"has other parameters than the first member (first: {sorted(ours.keys() ^ theirs)[0]})")
+    check_same_keys(ours, theirs, path, "the first member")
     for key, value in ours.items():
         if value.shape != theirs[key].shape or not torch.equal(value, theirs[key]):
             raise DataError(path, f"parameter {key} differs from the first member's: an ensemble's grasp heads "

@@ -29,9 +29,8 @@ from roigd.errors import DataError, UsageError
 from roigd.model.backbone import widen_rgb_weight
 from roigd.model.config import GRASP_BRANCHES, GRASP_HEAD_PREFIX, ModelConfig
 from roigd.model.factory import build_model
-from roigd.train.checkpoint import Checkpoint, load_checkpoint
+from roigd.train.checkpoint import Checkpoint, load_checkpoint, refuse_ensemble
 from roigd.train.combine import PARTS, part_state
-from roigd.train.ensemble import refuse_ensemble
 
 
 def initial_state(checkpoint: Checkpoint, kind: str, path: str | Path) -> dict:
