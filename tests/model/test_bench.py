@@ -102,3 +102,18 @@ def test_the_stride_8_branch_is_roigds_alone(capsys) -> None:
     assert main(["bench", "--size", "96x64", "--runs", "1", "--proposals", "8", "--objects", "2", "--threads", "1",
                  "--grasp-fine"]) == 0
     assert "ROI-GD's with the stride-8 branch" in capsys.readouterr().out
+
+
+def test_a_grid_of_its_own_is_roigds_alone_and_costs_its_flops(capsys) -> None:
+    small = dict(width=96, height=64, proposals=8, objects=2, runs=1, warmup=0, threads=1)
+    grid = BenchSettings(**small, grasp_grid=14)
+    assert grid.model_config_for("roigd").grasp_grid == 14
+    assert all(grid.model_config_for(kind).grasp_grid is None for kind in ("faster-rcnn", "fcgn", "cascade"))
+    finer, plain = run_benchmark(grid), run_benchmark(BenchSettings(**small))
+    assert finer.gflops["roigd"] > plain.gflops["roigd"]
+    assert finer.gflops["faster-rcnn"] == pytest.approx(plain.gflops["faster-rcnn"])
+    assert finer.to_dict()["grasp_grid"] == 14 and plain.to_dict()["grasp_grid"] is None
+    assert main(["bench", "--size", "96x64", "--runs", "1", "--proposals", "8", "--objects", "2", "--threads", "1",
+                 "--grasp-grid", "14"]) == 0
+    assert "ROI-GD's on a 14 x 14 grid" in capsys.readouterr().out
+    assert main(["bench", "--size", "96x64", "--runs", "1", "--grasp-grid", "0"]) == 2

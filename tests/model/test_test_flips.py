@@ -213,10 +213,12 @@ def test_fcgn_averaged_over_all_views_is_exactly_symmetric(make_config) -> None:
             _assert_same_grasps(unviewed_grasps(seen.grasps, flip), base.grasps)
 
 
-def test_roigd_grasps_averaged_over_all_views_are_exactly_symmetric(make_config) -> None:
-    # the same for ROI-GD's grasp head on given object boxes (its objects come from the input alone)
+@pytest.mark.parametrize("grid", [None, 10])
+def test_roigd_grasps_averaged_over_all_views_are_exactly_symmetric(make_config, grid: int | None) -> None:
+    # the same for ROI-GD's grasp head on given object boxes (its objects come from the input alone), also on a
+    # grid of its own (grasp_grid)
     torch.manual_seed(0)
-    model = build_model("roigd", 3, make_config(grasp_test_flips=FLIPS)).eval()
+    model = build_model("roigd", 3, make_config(grasp_test_flips=FLIPS, grasp_grid=grid)).eval()
     image = torch.rand(3, int(HEIGHT), int(WIDTH), generator=torch.Generator().manual_seed(4))
     boxes = torch.tensor([[10.0, 20.0, 70.0, 50.0], [60.0, 8.0, 120.0, 90.0]])
 

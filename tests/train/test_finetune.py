@@ -283,6 +283,27 @@ def test_a_grasp_head_with_a_new_branch_starts_as_the_checkpoint_and_learns_it(s
     assert main(_finetune_args(tiny_vmrd, tmp_path / "taught", init, 1, option, "--grasp-distill-weight", "1")) == 2
     assert f"teacher's head sees no {what}" in capsys.readouterr().err
 
+def test_a_grasp_head_on_a_grid_of_its_own_starts_from_the_checkpoints_weights(source_run, tiny_vmrd, tmp_path,
+                                                                             capsys):
+    """--grasp-grid N with --init: the same weights (the head has none that depend on the grid) on an N x N grid,
+    kept in the checkpoint's config, read back by eval (with the test-time mirrors); ROI-GD's only."""
+    init = source_run / "latest.pt"
+    before = load_checkpoint(init)
+    out = tmp_path / "grid"
+    assert main(_finetune_args(tiny_vmrd, out, init, 1, "--grasp-grid", "9", "--train-only", "grasp-head",
+                               "--lr", "1e-12")) == 0
+    after = load_checkpoint(out / "latest.pt")
+    assert after.model_config["grasp_grid"] == 9 and before.model_config["grasp_grid"] is None
+    assert set(after.model) == set(before.model)
+    for key in before.model:
+        assert torch.allclose(before.model[key].double(), after.model[key].double(), atol=1e-6, rtol=0), key
+    assert main(["eval", "--checkpoint", str(out / "latest.pt"), "--data", str(tiny_vmrd), "--format", "vmrd",
+                 "--split", "test", "--test-flips", "mirrors", "--json"]) == 0
+    assert "grasp_accuracy" in _json_of(capsys)
+    assert main(_train_args(tiny_vmrd, tmp_path / "fcgn", 1, "--model", "fcgn", "--grasp-grid", "9")) == 2
+    assert "--grasp-grid 9) is ROI-GD's; this is a fcgn network" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("branch, option", [("height", "--grasp-depth"), ("fine", "--grasp-fine")])
 def test_a_new_branch_may_learn_faster_than_the_rest(source_run, tiny_vmrd, tmp_path, branch, option):
     """--branch-lr-factor F (or its older name --height-lr-factor): on the first step the zero-started branch

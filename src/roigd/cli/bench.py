@@ -43,6 +43,8 @@ def register(subparsers) -> None:
     parser.add_argument("--grasp-fine", action="store_true",
                         help="ROI-GD's grasp head also sees the stride-8 features, as the shipped model's does "
                              "(the other networks have no such branch)")
+    parser.add_argument("--grasp-grid", type=int, default=None, metavar="N",
+                        help="ROI-GD's grasp head on an N x N grid of each ROI (default: the object head's)")
     parser.add_argument("--norm", choices=NORM_LAYERS, default=None, help="normalisation layers")
     parser.add_argument("--min-size", type=int, default=None, help="resize the shorter side to this")
     parser.add_argument("--max-size", type=int, default=None, help="longest side after resizing")
@@ -87,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--test-flips, --box-test-flips, --test-rois and --grasp-roi time the real detector: "
                          "add --detector")
     for name in ("proposals", "objects", "runs", "threads", "min_size", "max_size", "grasp_channels",
-                 "fcgn_grasp_channels"):
+                 "fcgn_grasp_channels", "grasp_grid"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be >= 1")
     settings = BenchSettings(width=width, height=height,
@@ -95,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
                              backbone=args.backbone, object_head=args.object_head, proposals=args.proposals,
                              grasp_channels=args.grasp_channels,
                              fcgn_grasp_channels=args.fcgn_grasp_channels, grasp_fine=args.grasp_fine,
+                             grasp_grid=args.grasp_grid,
                              norm_layer=args.norm,
                              min_size=args.min_size, max_size=args.max_size, objects=args.objects,
                              runs=args.runs, threads=args.threads, seed=args.seed,
@@ -156,7 +159,9 @@ def _report(result: BenchResult) -> str:
              f"{info['size']} input (network {info['network_input']}), {info['backbone']}, "
              f"{info['object_head']} object head, {info['proposals']} proposals, grasp head width "
              f"{info['grasp_head_channels'] or 'C4'}{_fcgn_width(info)}"
-             + (", ROI-GD's with the stride-8 branch" if info["grasp_fine"] else "") + f", {info['norm_layer']}; "
+             + (", ROI-GD's with the stride-8 branch" if info["grasp_fine"] else "")
+             + (f", ROI-GD's on a {info['grasp_grid']} x {info['grasp_grid']} grid" if info["grasp_grid"] else "")
+             + f", {info['norm_layer']}; "
              f"grasp head on {result.grasp_rois} kept ROIs; {info['threads']} threads, median of {info['runs']} runs"
              + ("; frozen batch norm folded" if info["fold_batch_norm"] else "")]
     return "\n".join(lines)

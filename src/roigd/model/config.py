@@ -177,6 +177,14 @@ class ModelConfig:
             convolution, ReLU, 1x1 convolution starting at zero) added to its
             input (:class:`roigd.model.grasp_head.GraspHead`): details of a
             few pixels that C4 (stride 16) blurs. Needs no depth.
+        grasp_grid: ``None`` (the paper: the grasp head works on the ROI's
+            ``roi_size`` grid, the object head's RoIAlign) or N >= 1 (beyond
+            it, ROI-GD only): the grasp head works on an N x N grid of each
+            ROI, C4 RoIAligned again for it at N x N (the stride-8 features
+            of ``grasp_fine`` at 2N x 2N, the heights of ``grasp_depth`` at
+            N x N), N x N x k anchors per ROI; the object head keeps
+            ``roi_size``. The head is fully convolutional, so a head trained
+            on one grid runs on another (cells of another size in pixels).
         grasp_heads: 1 (the paper) or more (beyond it, ROI-GD only): an
             ensemble of grasp heads on one detector (``roigd ensemble``,
             :mod:`roigd.train.ensemble`); at inference each runs on the kept
@@ -278,6 +286,7 @@ class ModelConfig:
     grasp_min_height: float | None = None
     grasp_depth: bool = False
     grasp_fine: bool = False
+    grasp_grid: int | None = None
     grasp_heads: int = 1
     grasp_test_flips: tuple[str, ...] = ()
     box_test_flips: tuple[str, ...] = ()
@@ -302,6 +311,8 @@ class ModelConfig:
                      "rpn_post_nms_top_n_test", "rpn_post_nms_top_n_train", "grasp_test_rois", "grasp_heads"):
             if int(getattr(self, name)) < 1:
                 raise UsageError(f"model config: {name} must be >= 1, got {getattr(self, name)}")
+        if self.grasp_grid is not None and int(self.grasp_grid) < 1:
+            raise UsageError(f"model config: grasp_grid must be >= 1 or None, got {self.grasp_grid}")
         if self.grasp_head_channels is not None and self.grasp_head_channels < 4:
             raise UsageError(f"model config: grasp_head_channels must be >= 4, got {self.grasp_head_channels}")
         for name in ("grasp_rank_weight", "grasp_distill_weight"):
@@ -362,6 +373,11 @@ class ModelConfig:
     def grasp_width(self, c4_channels: int) -> int:
         """Width of the grasp head's residual blocks for a backbone with ``c4_channels``."""
         return c4_channels if self.grasp_head_channels is None else int(self.grasp_head_channels)
+
+    @property
+    def grasp_grid_size(self) -> int:
+        """Side of the grasp head's grid of cells per ROI: ``grasp_grid``, or ``roi_size`` for None."""
+        return self.roi_size if self.grasp_grid is None else int(self.grasp_grid)
 
     @property
     def grasp_angle_step(self) -> float:

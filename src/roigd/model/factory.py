@@ -54,6 +54,9 @@ def build_model(kind: str, num_classes: int, config: ModelConfig | None = None,
         if getattr(config, branch.field) and kind != "roigd":
             raise UsageError(f"the grasp head's {branch.input} input ({branch.option}) is ROI-GD's; this is a "
                              f"{kind} network")
+    if config.grasp_grid is not None and kind != "roigd":
+        raise UsageError(f"a grid of its own for the grasp head (--grasp-grid {config.grasp_grid}) is ROI-GD's; this "
+                         f"is a {kind} network")
     if config.grasp_heads > 1 and kind != "roigd":
         raise UsageError(f"an ensemble of grasp heads (grasp_heads {config.grasp_heads}) is ROI-GD's; this is a "
                          f"{kind} network")

@@ -2,7 +2,8 @@
 
 Flow: transform -> ResNet to C4 -> RPN -> RoIAlign (S x S) -> object head ->
 per-class NMS -> grasp head on the kept ROIs only (inference) / on the
-foreground ROIs matched to their objects (training). At inference the heads'
+foreground ROIs matched to their objects (training), on the same S x S
+pooling or, with ``grasp_grid``, on C4 RoIAligned again on its own grid. At inference the heads'
 outputs may be averaged over mirror images of the input
 (``grasp_test_flips``, ``box_test_flips``: :mod:`roigd.model.test_flips`), and
 the grasp head's class scores over several ROIs of each object
@@ -13,7 +14,8 @@ inference only) every head runs on the kept ROIs and their outputs are
 averaged: ``grasp_head`` and ``extra_grasp_heads``.
 
 Shape shorthand: B images, N objects of an image, G grasps, R ROIs,
-S = ``roi_size``, k angles, A = S * S * k grasp anchors per ROI,
+S = the grasp head's grid (``grasp_grid``, by default ``roi_size``), k angles,
+A = S * S * k grasp anchors per ROI,
 K = ``grasp_top_k`` grasps kept per object.
 
 Interface (torchvision's): ``model(images, targets)``.
@@ -52,6 +54,7 @@ import torch
 from torch import Tensor, nn
 from torchvision.models.detection.generalized_rcnn import GeneralizedRCNN
 from torchvision.models.detection.roi_heads import fastrcnn_loss
+from torchvision.ops import MultiScaleRoIAlign
 
 from roigd.errors import RoigdError
 from roigd.model.backbone import norm_layer_factory
@@ -88,7 +91,12 @@ class ROIGD(GeneralizedRCNN):
         self.extra_grasp_heads = nn.ModuleList(new_grasp_head() for _ in range(config.grasp_heads - 1))
         self._fine_index = parts.backbone_parts.fine_index if config.grasp_fine else None
         self.coder = GraspCoder(config.grasp_anchor_size, config.grasp_angles, config.grasp_target_std)
-        self.grid = (config.roi_size, config.roi_size)
+        self.grid = (config.grasp_grid_size, config.grasp_grid_size)
+        # the grasp head's own RoIAlign of C4 where its grid is not the object head's (grasp_grid); no weights
+        self.grasp_roi_pool: nn.Module | None = None
+        if config.grasp_grid_size != config.roi_size:
+            self.grasp_roi_pool = MultiScaleRoIAlign([FEATURE_NAME], output_size=self.grid,
+                                                     sampling_ratio=config.roi_sampling_ratio)
         self._teacher: list[GraspHead] = []  # a list: not a registered submodule, not in the state dict
 
     def set_grasp_teacher(self, head: GraspHead) -> None:
@@ -127,27 +135,34 @@ class ROIGD(GeneralizedRCNN):
         loss_classifier, loss_box_reg = fastrcnn_loss(class_logits, box_regression, labels, box_targets)
         losses = {"loss_classifier": loss_classifier, "loss_box_reg": loss_box_reg}
         weight = self.config.grasp_loss_weight
-        grasp = self._grasp_training_losses(pooled, proposals, matched, labels, targets, image_sizes, views, extra)
+        grasp = self._grasp_training_losses(features, pooled, proposals, matched, labels, targets, image_sizes,
+                                            views, extra)
         return {**losses, **{name: weight * value for name, value in grasp.items()}}
 
-    def _grasp_training_losses(self, pooled: Tensor, proposals: list[Tensor], matched: list[Tensor],
-                               labels: list[Tensor], targets: list[dict[str, Tensor]],
+    def _grasp_training_losses(self, features: dict[str, Tensor], pooled: Tensor, proposals: list[Tensor],
+                               matched: list[Tensor], labels: list[Tensor], targets: list[dict[str, Tensor]],
                                image_sizes: list[tuple[int, int]], views: MirrorViews,
                                extra: GraspInputs) -> dict[str, Tensor]:
-        """Grasp losses of the foreground ROIs (IoU >= roi_fg_iou_thresh with their object)."""
+        """Grasp losses of the foreground ROIs (IoU >= roi_fg_iou_thresh with their object).
+
+        pooled: the object head's RoIAlign of all sampled ``proposals``, the
+        grasp head's input unless it has a grid of its own (``grasp_grid``).
+        """
         rois, pos, pair_roi, grasps = foreground_grasp_pairs(proposals, matched, labels, targets)
         if pos.numel() == 0:
             pos = torch.zeros(1, dtype=torch.long, device=pooled.device)
             rois = torch.cat(proposals)[:1]
-        inputs = extra.pooled(split_per_image(rois, pos, proposals), image_sizes, None) if extra.any else {}
-        class_logits, deltas = self.grasp_head(pooled[pos], **inputs)
+        per_image = split_per_image(rois, pos, proposals)
+        inputs = extra.pooled(per_image, image_sizes, None) if extra.any else {}
+        grasp_pooled = self._grasp_pool(features, per_image, image_sizes, pooled[pos])
+        class_logits, deltas = self.grasp_head(grasp_pooled, **inputs)
         grasp_targets = assign_grasp_targets(self.coder, rois, self.grid, grasps, pair_roi,
                                              self.config.positive_angle,
                                              self.config.grasp_ignore_near, self.config.grasp_positive_iou)
         losses = grasp_losses(class_logits, deltas, grasp_targets, self.config.grasp_hard_negative_ratio,
                               self.config.grasp_reg_weight, self.config.grasp_rank_weight)
         if self.config.grasp_distill_weight > 0:
-            teacher = self._teacher_outputs(pooled[pos], split_per_image(rois, pos, proposals), image_sizes, views)
+            teacher = self._teacher_outputs(grasp_pooled, per_image, image_sizes, views)
             losses["loss_grasp_distill"] = self.config.grasp_distill_weight * distillation_loss(
                 class_logits, deltas, *teacher, self.config.grasp_reg_weight)
         return losses
@@ -182,11 +197,24 @@ class ROIGD(GeneralizedRCNN):
         """
         def outputs(flip: str | None) -> tuple[Tensor, Tensor]:
             inputs = {} if extra is None else extra.pooled(rois, image_sizes, flip)
-            features = pooled if flip is None else views.pooled(self.roi_heads.box_roi_pool, FEATURE_NAME, rois,
+            features = pooled if flip is None else views.pooled(self._grasp_c4_pooler, FEATURE_NAME, rois,
                                                                   image_sizes, flip)
             return mean_outputs([head(features, **inputs) for head in heads])
 
         return flip_averaged(outputs, partial(unflip_head_output, grid=self.grid), flips)
+
+    @property
+    def _grasp_c4_pooler(self) -> nn.Module:
+        """The RoIAlign of C4 on the grasp head's grid: the object head's, or its own (``grasp_grid``)."""
+        return self.roi_heads.box_roi_pool if self.grasp_roi_pool is None else self.grasp_roi_pool
+
+    def _grasp_pool(self, features: dict[str, Tensor], rois: list[Tensor], image_sizes: list[tuple[int, int]],
+                    object_pooled: Tensor) -> Tensor:
+        """The grasp head's C4 input (R, C4, S, S) for R ROIs (per image): ``object_pooled``, the object head's
+        RoIAlign of the same ROIs, when the grids agree, else C4 pooled again on the grasp head's grid."""
+        if self.grasp_roi_pool is None:
+            return object_pooled
+        return self.grasp_roi_pool(features, rois, image_sizes)
 
     @property
     def _grasp_heads(self) -> tuple[GraspHead, ...]:
@@ -233,15 +261,16 @@ class ROIGD(GeneralizedRCNN):
         """The ROIs the grasp head sees (N, 4) px of the input, image by image, and their RoIAlign (N, C4, S, S).
 
         ``grasp_test_roi``: each detection's proposal (the paper; its pooling
-        is taken from ``pooled``, the object head's) or its refined box
-        (pooled again).
+        is taken from ``pooled``, the object head's, unless the grasp head
+        has a grid of its own) or its refined box (pooled again).
         """
         if self.config.grasp_test_roi == "box":
             boxes = [d.boxes for d in detections]
-            return torch.cat(boxes), self.roi_heads.box_roi_pool(features, boxes, image_sizes)
+            return torch.cat(boxes), self._grasp_c4_pooler(features, boxes, image_sizes)
         offsets = torch.tensor([0] + [p.shape[0] for p in proposals[:-1]], device=pooled.device).cumsum(0)
         index = torch.cat([d.roi_index + offset for d, offset in zip(detections, offsets)])
-        return torch.cat(proposals)[index], pooled[index]
+        kept = [p[d.roi_index] for d, p in zip(detections, proposals)]
+        return torch.cat(kept), self._grasp_pool(features, kept, image_sizes, pooled[index])
 
     def _roi_votes(self, features: dict[str, Tensor], views: MirrorViews, proposals: list[Tensor],
                    detections: list[Detections], image_sizes: list[tuple[int, int]], anchors: Tensor,
@@ -261,7 +290,7 @@ class ROIGD(GeneralizedRCNN):
         other_rois = torch.cat([c[0] for c in chosen])  # (N, M', 4)
         real = torch.cat([c[1] for c in chosen])
         per_image = [rois[is_real] for rois, is_real in chosen]  # (n_i, 4) each, detection by detection
-        pooled = self.roi_heads.box_roi_pool(features, per_image, image_sizes)
+        pooled = self._grasp_c4_pooler(features, per_image, image_sizes)
         real_logits, _ = self._head_over_views(self._grasp_heads, pooled, per_image, image_sizes, views,
                                                self.config.grasp_test_flips, extra)
         votes = class_logits.new_zeros((*other_rois.shape[:2], *class_logits.shape[1:]))  # (N, M', A, 2)
