@@ -140,7 +140,9 @@ def test_members_that_are_not_one_detectors_heads_are_refused_before_writing(tmp
              (_save(tmp_path / "names.pt", other_names_net.state_dict(), config, names=LabelMap(("red", "green"))),
               "names.pt: has other classes"),
              (_member(tmp_path, "wide.pt", 2, grasp_head_channels=32),
-              "wide.pt: model config differs from the first member's in grasp_head_channels")]
+              "wide.pt: model config differs from the first member's in grasp_head_channels"),
+             (_member(tmp_path, "grid.pt", 2, grasp_grid=10),
+              "grid.pt: model config differs from the first member's in grasp_grid")]
     out = tmp_path / "out.pt"
     for other, message in cases:
         with pytest.raises(DataError, match=message.replace("*", r"\S*")):

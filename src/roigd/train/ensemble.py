@@ -62,9 +62,11 @@ def _shared(checkpoint: Checkpoint) -> dict[str, torch.Tensor]:
     return {k: v for k, v in checkpoint.model.items() if not k.startswith((GRASP_HEAD_PREFIX, EXTRA_PREFIX))}
 
 
-def _check_member(first: Checkpoint, member: Checkpoint, path: Path) -> None:
+def _check_member(first: Checkpoint, ours: dict[str, torch.Tensor], member: Checkpoint, path: Path) -> None:
+    """Refuse ``member`` (at ``path``) unless its settings and its weights outside the grasp heads are the first
+    member's (``ours``: the first's shared weights, :func:`_shared`)."""
     check_same_settings(first, member, path, (*TRAINING_ONLY_FIELDS, *BRANCH_FIELDS, "grasp_heads"), "the first member")
-    ours, theirs = _shared(first), _shared(member)
+    theirs = _shared(member)
     check_same_keys(ours, theirs, path, "the first member")
     for key, value in ours.items():
         if value.shape != theirs[key].shape or not torch.equal(value, theirs[key]):
@@ -89,9 +91,9 @@ def ensemble_checkpoints(paths: list[str | Path], target: str | Path) -> Ensembl
     for member, path in zip(members, paths):
         if member.model_kind != "roigd":
             raise DataError(path, f"holds a {member.model_kind} network; an ensemble joins ROI-GD grasp heads")
-    first = members[0]
+    first, shared = members[0], _shared(members[0])
     for member, path in zip(members[1:], paths[1:]):
-        _check_member(first, member, path)
+        _check_member(first, shared, member, path)
     heads, sources = [], []
     for member, path in zip(members, paths):
         own = head_states(member)
@@ -100,7 +102,7 @@ def ensemble_checkpoints(paths: list[str | Path], target: str | Path) -> Ensembl
     branches = {name: any(m.model_config.get(name, False) for m in members) for name in BRANCH_FIELDS}
     config = ModelConfig.from_dict(first.model_config).replace(grasp_heads=len(heads), **branches)
     like = {key: value for head in reversed(heads) for key, value in head.items()}  # every key of any head
-    state, zero_filled = dict(_shared(first)), 0
+    state, zero_filled = dict(shared), 0
     for i, head in enumerate(heads):
         prefix = GRASP_HEAD_PREFIX if i == 0 else f"{EXTRA_PREFIX}{i - 1}."
         for key, template in like.items():
