@@ -90,7 +90,7 @@ def test_fcgn_grasp_head_width_of_its_own() -> None:
     assert info["grasp_head_channels"] == 32 and info["fcgn_grasp_head_channels"] == 16
 
 
-def test_the_stride_8_branch_is_roigds_alone(capsys) -> None:
+def test_the_stride_8_and_4_branches_are_roigds_alone(capsys) -> None:
     fine = BenchSettings(width=96, height=64, proposals=8, objects=2, runs=1, warmup=0, threads=1, grasp_fine=True)
     assert fine.model_config_for("roigd").grasp_fine
     assert not any(fine.model_config_for(kind).grasp_fine for kind in ("faster-rcnn", "fcgn", "cascade"))
@@ -102,6 +102,14 @@ def test_the_stride_8_branch_is_roigds_alone(capsys) -> None:
     assert main(["bench", "--size", "96x64", "--runs", "1", "--proposals", "8", "--objects", "2", "--threads", "1",
                  "--grasp-fine"]) == 0
     assert "ROI-GD's with the stride-8 branch" in capsys.readouterr().out
+    finer = run_benchmark(BenchSettings(width=96, height=64, proposals=8, objects=2, runs=1, warmup=0, threads=1,
+                                        grasp_fine=True, grasp_finer=True))
+    assert finer.gflops["roigd"] > with_branch.gflops["roigd"] and finer.to_dict()["grasp_finer"]
+    assert not any(BenchSettings(grasp_finer=True).model_config_for(kind).grasp_finer
+                   for kind in ("faster-rcnn", "fcgn", "cascade"))
+    assert main(["bench", "--size", "96x64", "--runs", "1", "--proposals", "8", "--objects", "2", "--threads", "1",
+                 "--grasp-finer"]) == 0
+    assert "ROI-GD's with the stride-4 branch" in capsys.readouterr().out
 
 
 def test_a_grid_of_its_own_is_roigds_alone_and_costs_its_flops(capsys) -> None:

@@ -250,12 +250,18 @@ def test_the_teacher_averaged_over_mirrors_trains_the_one_pass_head(source_run, 
     assert "needs --grasp-distill-weight" in capsys.readouterr().err
 
 
+LAST_LAYER = {"height": 2, "fine": 2, "finer": 4}
+"""The position of each grasp-head branch's last layer (the one that starts at zero)."""
+
+
 @pytest.mark.parametrize("option, branch, refused, what", [
-    ("--grasp-depth", "height", "fcgn", "depth"), ("--grasp-fine", "fine", "cascade", "stride-8 features")])
+    ("--grasp-depth", "height", "fcgn", "depth"), ("--grasp-fine", "fine", "cascade", "stride-8 features"),
+    ("--grasp-finer", "finer", "faster-rcnn", "stride-4 features")])
 def test_a_grasp_head_with_a_new_branch_starts_as_the_checkpoint_and_learns_it(source_run, tiny_vmrd, tmp_path,
                                                                                 capsys, option, branch, refused, what):
-    """--grasp-depth / --grasp-fine with --init: the checkpoint's weights, a branch that starts at zero, then learns;
-    the model evaluates (with the test-time mirrors: the branch's input pooled in each view); ROI-GD's only."""
+    """--grasp-depth / --grasp-fine / --grasp-finer with --init: the checkpoint's weights, a branch that starts at
+    zero, then learns; the model evaluates (with the test-time mirrors: the branch's input pooled in each view);
+    ROI-GD's only."""
     init = source_run / "latest.pt"
     before = load_checkpoint(init)
     start = tmp_path / "start"
@@ -266,7 +272,7 @@ def test_a_grasp_head_with_a_new_branch_starts_as_the_checkpoint_and_learns_it(s
     assert keys and set(first.model) == set(before.model) | set(keys)
     for key in before.model:
         assert torch.allclose(before.model[key].double(), first.model[key].double(), atol=1e-6, rtol=0), key
-    last = f"grasp_head.{branch}.2.weight"
+    last = f"grasp_head.{branch}.{LAST_LAYER[branch]}.weight"
     assert float(first.model[last].abs().max()) < 1e-9
     learnt = tmp_path / "learnt"
     assert main(_finetune_args(tiny_vmrd, learnt, init, 2, option, "--train-only", "grasp-head",
@@ -282,6 +288,7 @@ def test_a_grasp_head_with_a_new_branch_starts_as_the_checkpoint_and_learns_it(s
     assert main(_finetune_args(tiny_vmrd, tmp_path / refused, init, 1, option, "--model", refused)) == 2
     assert main(_finetune_args(tiny_vmrd, tmp_path / "taught", init, 1, option, "--grasp-distill-weight", "1")) == 2
     assert f"teacher's head sees no {what}" in capsys.readouterr().err
+
 
 def test_a_grasp_head_on_a_grid_of_its_own_starts_from_the_checkpoints_weights(source_run, tiny_vmrd, tmp_path,
                                                                              capsys):
@@ -304,7 +311,8 @@ def test_a_grasp_head_on_a_grid_of_its_own_starts_from_the_checkpoints_weights(s
     assert "--grasp-grid 9) is ROI-GD's; this is a fcgn network" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("branch, option", [("height", "--grasp-depth"), ("fine", "--grasp-fine")])
+@pytest.mark.parametrize("branch, option", [("height", "--grasp-depth"), ("fine", "--grasp-fine"),
+                                            ("finer", "--grasp-finer")])
 def test_a_new_branch_may_learn_faster_than_the_rest(source_run, tiny_vmrd, tmp_path, branch, option):
     """--branch-lr-factor F (or its older name --height-lr-factor): on the first step the zero-started branch
     moves F times as far, the rest alike."""
@@ -315,7 +323,7 @@ def test_a_new_branch_may_learn_faster_than_the_rest(source_run, tiny_vmrd, tmp_
         assert main(_finetune_args(tiny_vmrd, out, init, 1, option, "--train-only", "grasp-head",
                                    name, factor.rstrip("b"))) == 0
         moved[factor] = load_checkpoint(out / "latest.pt").model
-    last = f"grasp_head.{branch}.2.weight"
+    last = f"grasp_head.{branch}.{LAST_LAYER[branch]}.weight"
     assert float(moved["1"][last].abs().max()) > 0
     torch.testing.assert_close(moved["10"][last], 10 * moved["1"][last], rtol=1e-4, atol=1e-9)
     torch.testing.assert_close(moved["10"]["grasp_head.classifier.weight"], moved["1"]["grasp_head.classifier.weight"])

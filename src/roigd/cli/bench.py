@@ -43,6 +43,8 @@ def register(subparsers) -> None:
     parser.add_argument("--grasp-fine", action="store_true",
                         help="ROI-GD's grasp head also sees the stride-8 features, as the shipped model's does "
                              "(the other networks have no such branch)")
+    parser.add_argument("--grasp-finer", action="store_true",
+                        help="ROI-GD's grasp head also sees the stride-4 features (with or without --grasp-fine)")
     parser.add_argument("--grasp-grid", type=int, default=None, metavar="N",
                         help="ROI-GD's grasp head on an N x N grid of each ROI (default: the object head's)")
     parser.add_argument("--norm", choices=NORM_LAYERS, default=None, help="normalisation layers")
@@ -97,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
                              backbone=args.backbone, object_head=args.object_head, proposals=args.proposals,
                              grasp_channels=args.grasp_channels,
                              fcgn_grasp_channels=args.fcgn_grasp_channels, grasp_fine=args.grasp_fine,
-                             grasp_grid=args.grasp_grid,
+                             grasp_finer=args.grasp_finer, grasp_grid=args.grasp_grid,
                              norm_layer=args.norm,
                              min_size=args.min_size, max_size=args.max_size, objects=args.objects,
                              runs=args.runs, threads=args.threads, seed=args.seed,
@@ -160,6 +162,7 @@ def _report(result: BenchResult) -> str:
              f"{info['object_head']} object head, {info['proposals']} proposals, grasp head width "
              f"{info['grasp_head_channels'] or 'C4'}{_fcgn_width(info)}"
              + (", ROI-GD's with the stride-8 branch" if info["grasp_fine"] else "")
+             + (", ROI-GD's with the stride-4 branch" if info["grasp_finer"] else "")
              + (f", ROI-GD's on a {info['grasp_grid']} x {info['grasp_grid']} grid" if info["grasp_grid"] else "")
              + f", {info['norm_layer']}; "
              f"grasp head on {result.grasp_rois} kept ROIs; {info['threads']} threads, median of {info['runs']} runs"

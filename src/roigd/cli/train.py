@@ -21,7 +21,8 @@ _MODEL_FIELDS = {"backbone": "backbone", "input_mode": "input_mode", "depth_enco
                  "rpn_anchor_sizes": "rpn_anchor_sizes", "grasp_anchor_size": "grasp_anchor_size",
                  "grasp_head_channels": "grasp_head_channels", "grasp_distill_weight": "grasp_distill_weight",
                  "grasp_distill_flips": "grasp_distill_flips", "grasp_depth": "grasp_depth",
-                 "grasp_fine": "grasp_fine", "grasp_grid": "grasp_grid"}
+                 "grasp_fine": "grasp_fine", "grasp_finer": "grasp_finer",
+                 "grasp_grid": "grasp_grid"}
 
 
 def _anchor_sizes(text: str) -> tuple[int, ...]:
@@ -100,6 +101,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="ROI-GD's grasp head also sees each ROI's stride-8 backbone features (beyond the "
                              "paper; finer than C4's stride 16); with --init its new branch starts at zero, so the "
                              "head starts as the checkpoint's")
+    parser.add_argument("--grasp-finer", action="store_const", const=True,
+                        help="ROI-GD's grasp head also sees each ROI's stride-4 backbone features (beyond the "
+                             "paper; with or without --grasp-fine); with --init its new branch starts at zero")
     parser.add_argument("--grasp-grid", type=int, metavar="N",
                         help="ROI-GD's grasp head works on an N x N grid of each ROI, C4 pooled again for it "
                              "(beyond the paper; default: the object head's 7 x 7); the head has no weights that "

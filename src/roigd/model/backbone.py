@@ -54,7 +54,8 @@ class BackboneParts:
     """The pieces of one backbone: C4 body, C5 stage, channel counts, grasp-head block type.
 
     fine_index: the position in ``body`` of the module whose output is the
-    stride-8 map (``fine_channels`` channels) that ``grasp_fine`` pools.
+    stride-8 map (``fine_channels`` channels) that ``grasp_fine`` pools;
+    finer_index, finer_channels: the same for the stride-4 map of ``grasp_finer``.
     """
 
     body: nn.Sequential
@@ -64,6 +65,8 @@ class BackboneParts:
     block: type[nn.Module]
     fine_index: int
     fine_channels: int
+    finer_index: int
+    finer_channels: int
 
 
 def norm_layer_factory(kind: str, bn_eps: float = 1e-5) -> Callable[[int], nn.Module]:
@@ -104,7 +107,8 @@ def build_efficientnet_lite0(config: ModelConfig, load_weights: bool = True) -> 
     res5 = nn.Sequential(*net.stages[efficientnet.C4_STAGES:], net.head)
     return BackboneParts(body=nn.Sequential(*stages), res5=res5, c4_channels=efficientnet.C4_CHANNELS,
                          c5_channels=efficientnet.C5_CHANNELS, block=BasicBlock,
-                         fine_index=efficientnet.FINE_STAGE, fine_channels=efficientnet.FINE_CHANNELS)
+                         fine_index=efficientnet.FINE_STAGE, fine_channels=efficientnet.FINE_CHANNELS,
+                         finer_index=efficientnet.FINER_STAGE, finer_channels=efficientnet.FINER_CHANNELS)
 
 
 def build_resnet(config: ModelConfig, load_weights: bool = True) -> BackboneParts:
@@ -126,7 +130,8 @@ def build_resnet(config: ModelConfig, load_weights: bool = True) -> BackbonePart
     c4 = 256 * block.expansion
     return BackboneParts(body=nn.Sequential(*stages), res5=resnet.layer4,
                          c4_channels=c4, c5_channels=2 * c4, block=block,
-                         fine_index=2, fine_channels=c4 // 2)  # layer2: stride 8
+                         fine_index=2, fine_channels=c4 // 2,  # layer2: stride 8
+                         finer_index=1, finer_channels=c4 // 4)  # layer1: stride 4
 
 
 def _load_weights(config: ModelConfig) -> dict[str, torch.Tensor]:

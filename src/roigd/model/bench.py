@@ -51,6 +51,7 @@ class BenchSettings:
     grasp_fine: ROI-GD's grasp head also sees the stride-8 features
         (``ModelConfig.grasp_fine``, as the shipped model since session 37);
         the other three networks have no such branch.
+    grasp_finer: the same for the stride-4 features (``ModelConfig.grasp_finer``).
     grasp_grid: ROI-GD's grasp head on an N x N grid of each ROI
         (``ModelConfig.grasp_grid``) where not None; the others have none.
     objects: detections kept per image (the grasp head's ROI count).
@@ -72,6 +73,7 @@ class BenchSettings:
     grasp_channels: int | None = None
     fcgn_grasp_channels: int | None = None
     grasp_fine: bool = False
+    grasp_finer: bool = False
     grasp_grid: int | None = None
     norm_layer: str | None = None
     min_size: int | None = None
@@ -109,10 +111,12 @@ class BenchSettings:
     def model_config_for(self, kind: str) -> ModelConfig:
         """The config of one of ``MODEL_KINDS``: :meth:`model_config`, with FCGN's grasp head width
         (``fcgn`` and ``cascade``) set from ``fcgn_grasp_channels`` where given, and ROI-GD's stride-8 branch
-        with ``grasp_fine``, its own grid with ``grasp_grid``."""
+        with ``grasp_fine``, the stride-4 one with ``grasp_finer``, its own grid with ``grasp_grid``."""
         config = self.model_config()
         if kind == "roigd" and self.grasp_fine:
             config = config.replace(grasp_fine=True)
+        if kind == "roigd" and self.grasp_finer:
+            config = config.replace(grasp_finer=True)
         if kind == "roigd" and self.grasp_grid is not None:
             config = config.replace(grasp_grid=self.grasp_grid)
         if kind in ("fcgn", "cascade") and self.fcgn_grasp_channels is not None:
@@ -151,7 +155,7 @@ class BenchResult:
                 "object_head": config.object_head, "proposals": config.rpn_post_nms_top_n_test,
                 "grasp_head_channels": config.grasp_head_channels,
                 "fcgn_grasp_head_channels": self.settings.model_config_for("fcgn").grasp_head_channels,
-                "grasp_fine": s.grasp_fine, "grasp_grid": s.grasp_grid,
+                "grasp_fine": s.grasp_fine, "grasp_finer": s.grasp_finer, "grasp_grid": s.grasp_grid,
                 "norm_layer": config.resolved_norm_layer,
                 "objects": s.objects, "threads": s.threads, "runs": s.runs, "fold_batch_norm": s.fold_batch_norm,
                 "runs_ms": self.runs_ms}

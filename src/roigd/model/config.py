@@ -49,7 +49,8 @@ GRASP_HEAD_PREFIX = "grasp_head."
 """State dict prefix of ROI-GD's (and FCGN's) grasp head; an ensemble's other heads are ``extra_grasp_heads.<i>.``."""
 
 GRASP_BRANCHES = (GraspBranch("grasp_depth", "--grasp-depth", "height", "depth"),
-                  GraspBranch("grasp_fine", "--grasp-fine", "fine", "stride-8 features"))
+                  GraspBranch("grasp_fine", "--grasp-fine", "fine", "stride-8 features"),
+                  GraspBranch("grasp_finer", "--grasp-finer", "finer", "stride-4 features"))
 """The grasp head's optional branches: each starts at zero, so a head given one starts with its old outputs."""
 
 #: ImageNet statistics of the RGB channels (torchvision's).
@@ -177,6 +178,10 @@ class ModelConfig:
             convolution, ReLU, 1x1 convolution starting at zero) added to its
             input (:class:`roigd.model.grasp_head.GraspHead`): details of a
             few pixels that C4 (stride 16) blurs. Needs no depth.
+        grasp_finer: the same for the stride-4 features (EfficientNet-Lite0's
+            stage 2, a ResNet's ``layer1``), RoIAligned on a 4S x 4S grid,
+            through two 3x3 stride-2 convolutions with ReLUs and a 1x1
+            convolution starting at zero; with or without ``grasp_fine``.
         grasp_grid: ``None`` (the paper: the grasp head works on the ROI's
             ``roi_size`` grid, the object head's RoIAlign) or N >= 1 (beyond
             it, ROI-GD only): the grasp head works on an N x N grid of each
@@ -286,6 +291,7 @@ class ModelConfig:
     grasp_min_height: float | None = None
     grasp_depth: bool = False
     grasp_fine: bool = False
+    grasp_finer: bool = False
     grasp_grid: int | None = None
     grasp_heads: int = 1
     grasp_test_flips: tuple[str, ...] = ()

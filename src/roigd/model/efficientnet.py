@@ -64,6 +64,9 @@ C4_STAGES = 5
 FINE_STAGE = 3
 """The body's stage 3 (after the stem, position 3 in the body) ends at stride 8 (``grasp_fine``)."""
 FINE_CHANNELS = 40
+FINER_STAGE = 2
+"""The body's stage 2 ends at stride 4 (``grasp_finer``)."""
+FINER_CHANNELS = 24
 
 
 def same_pad(x: Tensor, kernel: int, stride: int) -> Tensor:

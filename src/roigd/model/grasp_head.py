@@ -6,7 +6,8 @@ k angles, A = gh * gw * k anchors, K grasps kept per ROI.
 Input (R, C, gh, gw) pooled ROI features (or the whole C4 map for FCGN), and
 for ROI-GD with ``grasp_depth`` the ROIs' height maps (R, 1, gh, gw) in
 ``roigd.model.transform.HEIGHT_UNIT`` (2 cm) above the table, with
-``grasp_fine`` their stride-8 features (R, Cf, 2 gh, 2 gw); output class
+``grasp_fine`` their stride-8 features (R, Cf, 2 gh, 2 gw), with
+``grasp_finer`` their stride-4 features (R, Cf4, 4 gh, 4 gw); output class
 logits (R, A, 2) (index 1 = graspable) and deltas (R, A, 5), anchor order as in :mod:`roigd.model.grasp_coder`.
 """
 
@@ -42,11 +43,15 @@ class GraspHead(nn.Module):
         (``ModelConfig.grasp_fine``): ``fine`` maps them through a 3x3
         stride-2 convolution to ``channels``, ReLU and a 1x1 convolution that
         starts at zero, and adds them to the blocks' input as the height branch does.
+    finer_channels: > 0: also take stride-4 features (R, finer_channels, 4 gh, 4 gw)
+        (``ModelConfig.grasp_finer``): ``finer`` maps them through two 3x3
+        stride-2 convolutions (ReLU after each) and a 1x1 convolution that
+        starts at zero, added likewise.
     """
 
     def __init__(self, in_channels: int, channels: int, block: type[nn.Module], num_blocks: int,
                  num_angles: int, norm_layer: Callable[[int], nn.Module], height_input: bool = False,
-                 fine_channels: int = 0) -> None:
+                 fine_channels: int = 0, finer_channels: int = 0) -> None:
         super().__init__()
         self.reduce: nn.Module = nn.Identity()
         if channels != in_channels:
@@ -64,6 +69,14 @@ class GraspHead(nn.Module):
                                       nn.ReLU(inplace=True), nn.Conv2d(channels, channels, kernel_size=1))
             nn.init.zeros_(self.fine[2].weight)
             nn.init.zeros_(self.fine[2].bias)
+        self.finer: nn.Module | None = None
+        if finer_channels > 0:
+            self.finer = nn.Sequential(nn.Conv2d(finer_channels, channels, kernel_size=3, stride=2, padding=1),
+                                       nn.ReLU(inplace=True),
+                                       nn.Conv2d(channels, channels, kernel_size=3, stride=2, padding=1),
+                                       nn.ReLU(inplace=True), nn.Conv2d(channels, channels, kernel_size=1))
+            nn.init.zeros_(self.finer[4].weight)
+            nn.init.zeros_(self.finer[4].bias)
         if block is Bottleneck:
             blocks = [Bottleneck(channels, channels // Bottleneck.expansion, norm_layer=norm_layer)
                       for _ in range(num_blocks)]
@@ -77,15 +90,16 @@ class GraspHead(nn.Module):
             nn.init.zeros_(conv.bias)
 
     def forward(self, features: Tensor, height: Tensor | None = None,
-                fine: Tensor | None = None) -> tuple[Tensor, Tensor]:
+                fine: Tensor | None = None, finer: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Class logits (R, A, 2) and deltas (R, A, 5) for features (R, C, gh, gw).
 
         height: (R, 1, gh, gw), needed by a head with ``height_input`` and
         refused by one without (ValueError); fine: (R, Cf, 2 gh, 2 gw), the
-        same for ``fine_channels``.
+        same for ``fine_channels``; finer: (R, Cf4, 4 gh, 4 gw), for ``finer_channels``.
         """
         for article, name, given, branch in (("a ", "height map", height, self.height),
-                                             ("", "stride-8 features", fine, self.fine)):
+                                             ("", "stride-8 features", fine, self.fine),
+                                             ("", "stride-4 features", finer, self.finer)):
             if (given is None) != (branch is None):
                 raise ValueError(f"this grasp head takes {article}{name}" if given is None
                                  else f"this grasp head takes no {name}")
@@ -94,6 +108,8 @@ class GraspHead(nn.Module):
             x = x + self.height(height)
         if self.fine is not None:
             x = x + self.fine(fine)
+        if self.finer is not None:
+            x = x + self.finer(finer)
         x = self.blocks(x)
         return flatten_head_output(self.classifier(x), 2), flatten_head_output(self.regressor(x), 5)
 

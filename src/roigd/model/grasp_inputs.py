@@ -5,6 +5,7 @@
   ROI's S x S grid at the input's resolution: (R, 1, S, S).
 - ``grasp_fine``: the backbone's stride-8 map (taken on the way to C4,
   :func:`backbone_maps`), RoIAligned on a 2S x 2S grid: (R, Cf, 2S, 2S).
+- ``grasp_finer``: its stride-4 map, likewise on a 4S x 4S grid: (R, Cf4, 4S, 4S).
 
 Both are pooled in the input or in one of its test-time views
 (:class:`roigd.model.test_flips.MirrorViews`) with the same sampling as the
@@ -28,19 +29,23 @@ HEIGHT_NAME = "height"
 FINE_NAME = "fine"
 """The name of the stride-8 map in :func:`backbone_maps`' dict (``grasp_fine``)."""
 FINE_STRIDE = 8
+FINER_NAME = "finer"
+"""The name of the stride-4 map in :func:`backbone_maps`' dict (``grasp_finer``)."""
+FINER_STRIDE = 4
 
 
-def backbone_maps(body: nn.Sequential, batch: Tensor, fine_index: int | None) -> dict[str, Tensor]:
-    """C4 of ``batch`` (B, C, H, W) under :data:`FEATURE_NAME`, and with ``fine_index`` the output of
-    ``body[fine_index]`` (the stride-8 map) under :data:`FINE_NAME`; one pass through ``body``."""
-    if fine_index is None:
+def backbone_maps(body: nn.Sequential, batch: Tensor, taps: dict[int, str]) -> dict[str, Tensor]:
+    """C4 of ``batch`` (B, C, H, W) under :data:`FEATURE_NAME`, and for each ``position: name`` of ``taps`` the
+    output of ``body[position]`` under that name (:data:`FINE_NAME`: the stride-8 map, :data:`FINER_NAME`: the
+    stride-4 map); one pass through ``body``."""
+    if not taps:
         return {FEATURE_NAME: body(batch)}
     maps = {}
     x = batch
     for i, module in enumerate(body):
         x = module(x)
-        if i == fine_index:
-            maps[FINE_NAME] = x
+        if i in taps:
+            maps[taps[i]] = x
     maps[FEATURE_NAME] = x
     return maps
 
@@ -68,9 +73,10 @@ class GraspInputs:
 
     heights: the batch's height maps (B, 1, H, W) and their views, or None;
     fine: the input's stride-8 map (B, Cf, H/8, W/8), or None; views: the
-    batch's backbone maps per view (dicts with :data:`FINE_NAME`), for
-    ``fine`` in a view; grid: the ROI grid (S, S); sampling_ratio: RoIAlign's,
-    the object head's.
+    batch's backbone maps per view (dicts with :data:`FINE_NAME` and
+    :data:`FINER_NAME`), for ``fine`` and ``finer`` in a view; grid: the ROI
+    grid (S, S); sampling_ratio: RoIAlign's, the object head's; finer: the
+    input's stride-4 map (B, Cf4, H/4, W/4), or None.
     """
 
     heights: MirrorViews | None
@@ -78,26 +84,31 @@ class GraspInputs:
     views: MirrorViews | None
     grid: tuple[int, int]
     sampling_ratio: int
+    finer: Tensor | None = None
 
     @property
     def any(self) -> bool:
         """Whether the head takes any extra input."""
-        return self.heights is not None or self.fine is not None
+        return self.heights is not None or self.fine is not None or self.finer is not None
 
     def pooled(self, rois: list[Tensor], image_sizes: list[tuple[int, int]], flip: str | None) -> dict[str, Tensor]:
         """The head's keyword inputs for R ROIs (per image, px of the input) in the view ``flip`` (None: the
-        input): ``height`` (R, 1, S, S) and ``fine`` (R, Cf, 2S, 2S), each where there is one."""
+        input): ``height`` (R, 1, S, S), ``fine`` (R, Cf, 2S, 2S) and ``finer`` (R, Cf4, 4S, 4S), each where there
+        is one."""
         out: dict[str, Tensor] = {}
         if self.heights is not None:
             out["height"] = (self.pool_height({HEIGHT_NAME: self.heights.batch}, rois, image_sizes) if flip is None
                              else self.heights.pooled(self.pool_height, HEIGHT_NAME, rois, image_sizes, flip))
-        if self.fine is not None:
+        for name, what, own, pool in ((FINE_NAME, "stride-8", self.fine, self.pool_fine),
+                                      (FINER_NAME, "stride-4", self.finer, self.pool_finer)):
+            if own is None:
+                continue
             if flip is None:
-                out["fine"] = self.pool_fine({FINE_NAME: self.fine}, rois, image_sizes)
+                out[name] = pool({name: own}, rois, image_sizes)
             else:
                 if self.views is None:
-                    raise ValueError("stride-8 features in a view need the views' backbone maps")
-                out["fine"] = self.views.pooled(self.pool_fine, FINE_NAME, rois, image_sizes, flip)
+                    raise ValueError(f"{what} features in a view need the views' backbone maps")
+                out[name] = self.views.pooled(pool, name, rois, image_sizes, flip)
         return out
 
     def pool_height(self, maps: dict[str, Tensor], rois: list[Tensor], image_sizes: list[tuple[int, int]]) -> Tensor:
@@ -107,6 +118,14 @@ class GraspInputs:
 
     def pool_fine(self, maps: dict[str, Tensor], rois: list[Tensor], image_sizes: list[tuple[int, int]]) -> Tensor:
         """RoIAlign of the stride-8 map (B, Cf, H/8, W/8) on the 2S x 2S grid, at scale 1/8."""
-        grid = (2 * self.grid[0], 2 * self.grid[1])
-        return roi_align(maps[FINE_NAME], rois, output_size=grid, spatial_scale=1.0 / FINE_STRIDE,
+        return self._pool_map(maps[FINE_NAME], rois, 2, FINE_STRIDE)
+
+    def pool_finer(self, maps: dict[str, Tensor], rois: list[Tensor], image_sizes: list[tuple[int, int]]) -> Tensor:
+        """RoIAlign of the stride-4 map (B, Cf4, H/4, W/4) on the 4S x 4S grid, at scale 1/4."""
+        return self._pool_map(maps[FINER_NAME], rois, 4, FINER_STRIDE)
+
+    def _pool_map(self, features: Tensor, rois: list[Tensor], factor: int, stride: int) -> Tensor:
+        """RoIAlign of a map of ``stride`` px per feature pixel on the grid ``factor`` times the ROI grid."""
+        grid = (factor * self.grid[0], factor * self.grid[1])
+        return roi_align(features, rois, output_size=grid, spatial_scale=1.0 / stride,
                          sampling_ratio=self.sampling_ratio, aligned=False)

@@ -63,7 +63,7 @@ from roigd.model.detector import FEATURE_NAME, Detections, build_detector_parts,
 from roigd.model.distill import distillation_loss, frozen_teacher
 from roigd.model.grasp_coder import GraspCoder
 from roigd.model.grasp_head import GraspHead, calibrate_scores, decode_top_grasps
-from roigd.model.grasp_inputs import FINE_NAME, GraspInputs, backbone_maps, split_height
+from roigd.model.grasp_inputs import FINE_NAME, FINER_NAME, GraspInputs, backbone_maps, split_height
 from roigd.model.grasp_targets import assign_grasp_targets, grasp_losses
 from roigd.model.reach import candidates_per_object, reach_checked
 from roigd.model.roi_votes import vote_rois, voted_logits
@@ -81,15 +81,19 @@ class ROIGD(GeneralizedRCNN):
         self.num_classes = num_classes
         self.config = config
         c4 = parts.backbone_parts.c4_channels
-        fine = parts.backbone_parts.fine_channels if config.grasp_fine else 0
+        backbone = parts.backbone_parts
+        fine = backbone.fine_channels if config.grasp_fine else 0
+        finer = backbone.finer_channels if config.grasp_finer else 0
         def new_grasp_head() -> GraspHead:
             return GraspHead(c4, config.grasp_width(c4), parts.backbone_parts.block, config.grasp_residual_blocks,
                              config.grasp_angles, norm_layer_factory(config.head_norm_layer),
-                             height_input=config.grasp_depth, fine_channels=fine)
+                             height_input=config.grasp_depth, fine_channels=fine, finer_channels=finer)
 
         self.grasp_head = new_grasp_head()
         self.extra_grasp_heads = nn.ModuleList(new_grasp_head() for _ in range(config.grasp_heads - 1))
-        self._fine_index = parts.backbone_parts.fine_index if config.grasp_fine else None
+        # the backbone stages whose outputs the grasp head also sees (grasp_fine, grasp_finer), by position
+        self._taps = {**({backbone.fine_index: FINE_NAME} if config.grasp_fine else {}),
+                      **({backbone.finer_index: FINER_NAME} if config.grasp_finer else {})}
         self.coder = GraspCoder(config.grasp_anchor_size, config.grasp_angles, config.grasp_target_std)
         self.grid = (config.grasp_grid_size, config.grasp_grid_size)
         # the grasp head's own RoIAlign of C4 where its grid is not the object head's (grasp_grid); no weights
@@ -117,7 +121,8 @@ class ROIGD(GeneralizedRCNN):
         features = {FEATURE_NAME: maps[FEATURE_NAME]}
         proposals, rpn_losses = self.rpn(image_list, features, targets)
         views = MirrorViews(self._backbone_maps, image_list.tensors)  # test-time flips; training: distillation's
-        extra = GraspInputs(heights, maps.get(FINE_NAME), views, self.grid, self.config.roi_sampling_ratio)
+        extra = GraspInputs(heights, maps.get(FINE_NAME), views, self.grid, self.config.roi_sampling_ratio,
+                            maps.get(FINER_NAME))
         if self.training:
             return {**rpn_losses, **self._training_losses(features, proposals, image_list.image_sizes, targets,
                                                           views, extra)}
@@ -222,8 +227,8 @@ class ROIGD(GeneralizedRCNN):
         return (self.grasp_head, *self.extra_grasp_heads)
 
     def _backbone_maps(self, batch: Tensor) -> dict[str, Tensor]:
-        """C4 and (``grasp_fine``) the stride-8 map of ``batch``: :func:`backbone_maps`."""
-        return backbone_maps(self.backbone, batch, self._fine_index)
+        """C4 and (``grasp_fine``, ``grasp_finer``) the stride-8 and 4 maps of ``batch``: :func:`backbone_maps`."""
+        return backbone_maps(self.backbone, batch, self._taps)
 
     def _detect(self, features: dict[str, Tensor], proposals: list[Tensor], image_sizes: list[tuple[int, int]],
                 views: MirrorViews, extra: GraspInputs) -> list[dict[str, Tensor]]:
