@@ -186,8 +186,9 @@ class ModelConfig:
             ``roi_size`` grid, the object head's RoIAlign) or N >= 1 (beyond
             it, ROI-GD only): the grasp head works on an N x N grid of each
             ROI, C4 RoIAligned again for it at N x N (the stride-8 features
-            of ``grasp_fine`` at 2N x 2N, the heights of ``grasp_depth`` at
-            N x N), N x N x k anchors per ROI; the object head keeps
+            of ``grasp_fine`` at 2N x 2N, the stride-4 ones of ``grasp_finer``
+            at 4N x 4N, the heights of ``grasp_depth`` at N x N), N x N x k
+            anchors per ROI; the object head keeps
             ``roi_size``. The head is fully convolutional, so a head trained
             on one grid runs on another (cells of another size in pixels).
         grasp_heads: 1 (the paper) or more (beyond it, ROI-GD only): an

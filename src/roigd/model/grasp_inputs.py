@@ -1,4 +1,4 @@
-"""What ROI-GD's grasp head sees of each ROI besides its pooled C4: beyond the paper, both off by default.
+"""What ROI-GD's grasp head sees of each ROI besides its pooled C4: beyond the paper, all off by default.
 
 - ``grasp_depth``: the height above the table (the transform's last channel,
   split off before the backbone by :func:`split_height`), RoIAligned on the
@@ -7,7 +7,7 @@
   :func:`backbone_maps`), RoIAligned on a 2S x 2S grid: (R, Cf, 2S, 2S).
 - ``grasp_finer``: its stride-4 map, likewise on a 4S x 4S grid: (R, Cf4, 4S, 4S).
 
-Both are pooled in the input or in one of its test-time views
+All are pooled in the input or in one of its test-time views
 (:class:`roigd.model.test_flips.MirrorViews`) with the same sampling as the
 object head's RoIAlign of C4, so a view's inputs are the view of the input's
 (up to the pixel that the continuous box mirror and the pixel mirror differ by).

@@ -25,8 +25,8 @@ Interface (torchvision's): ``model(images, targets)``.
   ``grasp_min_height``: :mod:`roigd.model.reach`, and for ``grasp_depth``,
   where the grasp head also sees each ROI's height above the table, pooled
   on its grid from the transform's last channel), any size. With
-  ``grasp_fine`` the grasp head also sees each ROI's stride-8 backbone
-  features (:mod:`roigd.model.grasp_inputs`).
+  ``grasp_fine`` / ``grasp_finer`` the grasp head also sees each ROI's
+  stride-8 / stride-4 backbone features (:mod:`roigd.model.grasp_inputs`).
 - targets (training): per image ``boxes`` (N, 4) x1y1x2y2 px, ``labels`` (N,)
   int64 in 1..num_classes, ``grasps`` (G, 5) in :mod:`roigd.geometry`'s
   convention, ``grasp_owner`` (G,) int64 positions in ``boxes``.
