@@ -110,7 +110,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "depend on it, so with --init it starts from the checkpoint's head on the new grid")
     parser.add_argument("--branch-lr-factor", "--height-lr-factor", type=float, metavar="F",
                         dest="branch_lr_factor",
-                        help="with --grasp-depth or --grasp-fine: the new branches (which start at zero) learn at "
+                        help="with --grasp-depth, --grasp-fine or --grasp-finer: the new branches (which start at "
+                             "zero) learn at "
                              "F x --lr (default 1)")
     parser.add_argument("--train-only", choices=TRAIN_ONLY,
                         help="train only this part (grasp-head: ROI-GD's or FCGN's grasp head; detector: the RPN "

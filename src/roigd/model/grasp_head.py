@@ -59,24 +59,18 @@ class GraspHead(nn.Module):
                                         norm_layer(channels), nn.ReLU(inplace=True))
         self.height: nn.Module | None = None
         if height_input:
-            self.height = nn.Sequential(nn.Conv2d(1, HEIGHT_FEATURES, kernel_size=1), nn.ReLU(inplace=True),
-                                        nn.Conv2d(HEIGHT_FEATURES, channels, kernel_size=1))
-            nn.init.zeros_(self.height[2].weight)
-            nn.init.zeros_(self.height[2].bias)
+            self.height = _starting_at_zero(nn.Conv2d(1, HEIGHT_FEATURES, kernel_size=1), nn.ReLU(inplace=True),
+                                            nn.Conv2d(HEIGHT_FEATURES, channels, kernel_size=1))
         self.fine: nn.Module | None = None
         if fine_channels > 0:
-            self.fine = nn.Sequential(nn.Conv2d(fine_channels, channels, kernel_size=3, stride=2, padding=1),
-                                      nn.ReLU(inplace=True), nn.Conv2d(channels, channels, kernel_size=1))
-            nn.init.zeros_(self.fine[2].weight)
-            nn.init.zeros_(self.fine[2].bias)
+            self.fine = _starting_at_zero(nn.Conv2d(fine_channels, channels, kernel_size=3, stride=2, padding=1),
+                                          nn.ReLU(inplace=True), nn.Conv2d(channels, channels, kernel_size=1))
         self.finer: nn.Module | None = None
         if finer_channels > 0:
-            self.finer = nn.Sequential(nn.Conv2d(finer_channels, channels, kernel_size=3, stride=2, padding=1),
-                                       nn.ReLU(inplace=True),
-                                       nn.Conv2d(channels, channels, kernel_size=3, stride=2, padding=1),
-                                       nn.ReLU(inplace=True), nn.Conv2d(channels, channels, kernel_size=1))
-            nn.init.zeros_(self.finer[4].weight)
-            nn.init.zeros_(self.finer[4].bias)
+            self.finer = _starting_at_zero(nn.Conv2d(finer_channels, channels, kernel_size=3, stride=2, padding=1),
+                                           nn.ReLU(inplace=True),
+                                           nn.Conv2d(channels, channels, kernel_size=3, stride=2, padding=1),
+                                           nn.ReLU(inplace=True), nn.Conv2d(channels, channels, kernel_size=1))
         if block is Bottleneck:
             blocks = [Bottleneck(channels, channels // Bottleneck.expansion, norm_layer=norm_layer)
                       for _ in range(num_blocks)]
@@ -97,21 +91,27 @@ class GraspHead(nn.Module):
         refused by one without (ValueError); fine: (R, Cf, 2 gh, 2 gw), the
         same for ``fine_channels``; finer: (R, Cf4, 4 gh, 4 gw), for ``finer_channels``.
         """
-        for article, name, given, branch in (("a ", "height map", height, self.height),
-                                             ("", "stride-8 features", fine, self.fine),
-                                             ("", "stride-4 features", finer, self.finer)):
+        extras = (("a ", "height map", height, self.height), ("", "stride-8 features", fine, self.fine),
+                  ("", "stride-4 features", finer, self.finer))
+        for article, name, given, branch in extras:
             if (given is None) != (branch is None):
                 raise ValueError(f"this grasp head takes {article}{name}" if given is None
                                  else f"this grasp head takes no {name}")
         x = self.reduce(features)
-        if self.height is not None:
-            x = x + self.height(height)
-        if self.fine is not None:
-            x = x + self.fine(fine)
-        if self.finer is not None:
-            x = x + self.finer(finer)
+        for _, _, given, branch in extras:
+            if branch is not None:
+                x = x + branch(given)
         x = self.blocks(x)
         return flatten_head_output(self.classifier(x), 2), flatten_head_output(self.regressor(x), 5)
+
+
+def _starting_at_zero(*layers: nn.Module) -> nn.Sequential:
+    """``layers`` as one branch whose last layer (a convolution) starts with zero weights and bias, so that the
+    branch adds exactly zero until it learns."""
+    branch = nn.Sequential(*layers)
+    nn.init.zeros_(branch[-1].weight)
+    nn.init.zeros_(branch[-1].bias)
+    return branch
 
 
 @dataclass

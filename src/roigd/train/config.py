@@ -60,8 +60,9 @@ class TrainConfig:
         None: off), written to the run's ``averaged.pt`` (see
         :mod:`roigd.train.running_average`); must be before the last step.
     branch_lr_factor: the learning rate of ROI-GD's new grasp-head branches
-        (the height of ``ModelConfig.grasp_depth`` and the stride-8 features
-        of ``grasp_fine``, which start at zero) is ``lr`` times this (their
+        (the height of ``ModelConfig.grasp_depth``, the stride-8 features of
+        ``grasp_fine`` and the stride-4 ones of ``grasp_finer``, which start
+        at zero) is ``lr`` times this (their
         parameters form a second SGD group; 1: as the rest). Read from the
         older name ``height_lr_factor`` too.
     augment: the augmentations (None: none).
