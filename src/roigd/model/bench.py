@@ -113,12 +113,10 @@ class BenchSettings:
         (``fcgn`` and ``cascade``) set from ``fcgn_grasp_channels`` where given, and ROI-GD's stride-8 branch
         with ``grasp_fine``, the stride-4 one with ``grasp_finer``, its own grid with ``grasp_grid``."""
         config = self.model_config()
-        if kind == "roigd" and self.grasp_fine:
-            config = config.replace(grasp_fine=True)
-        if kind == "roigd" and self.grasp_finer:
-            config = config.replace(grasp_finer=True)
-        if kind == "roigd" and self.grasp_grid is not None:
-            config = config.replace(grasp_grid=self.grasp_grid)
+        if kind == "roigd":
+            roigd_only = {"grasp_fine": self.grasp_fine, "grasp_finer": self.grasp_finer, "grasp_grid": self.grasp_grid}
+            asked = {name: value for name, value in roigd_only.items() if value not in (None, False)}
+            config = config.replace(**asked)
         if kind in ("fcgn", "cascade") and self.fcgn_grasp_channels is not None:
             config = config.replace(grasp_head_channels=self.fcgn_grasp_channels)
         return config

@@ -159,7 +159,7 @@ class ROIGD(GeneralizedRCNN):
             rois = torch.cat(proposals)[:1]
         per_image = split_per_image(rois, pos, proposals)
         inputs = extra.pooled(per_image, image_sizes, None) if extra.any else {}
-        grasp_pooled = self._grasp_pool(features, per_image, image_sizes, pooled[pos])
+        grasp_pooled = self._grasp_pool(features, per_image, image_sizes, pooled, pos)
         class_logits, deltas = self.grasp_head(grasp_pooled, **inputs)
         grasp_targets = assign_grasp_targets(self.coder, rois, self.grid, grasps, pair_roi,
                                              self.config.positive_angle,
@@ -214,11 +214,12 @@ class ROIGD(GeneralizedRCNN):
         return self.roi_heads.box_roi_pool if self.grasp_roi_pool is None else self.grasp_roi_pool
 
     def _grasp_pool(self, features: dict[str, Tensor], rois: list[Tensor], image_sizes: list[tuple[int, int]],
-                    object_pooled: Tensor) -> Tensor:
-        """The grasp head's C4 input (R, C4, S, S) for R ROIs (per image): ``object_pooled``, the object head's
-        RoIAlign of the same ROIs, when the grids agree, else C4 pooled again on the grasp head's grid."""
+                    object_pooled: Tensor, index: Tensor) -> Tensor:
+        """The grasp head's C4 input (R, C4, S, S) for R ROIs (per image): ``object_pooled[index]``, the object
+        head's RoIAlign of the same ROIs (``index`` (R,) into its rows), when the grids agree, else C4 pooled again
+        on the grasp head's grid (the object head's pooling is then not gathered)."""
         if self.grasp_roi_pool is None:
-            return object_pooled
+            return object_pooled[index]
         return self.grasp_roi_pool(features, rois, image_sizes)
 
     @property
@@ -275,7 +276,7 @@ class ROIGD(GeneralizedRCNN):
         offsets = torch.tensor([0] + [p.shape[0] for p in proposals[:-1]], device=pooled.device).cumsum(0)
         index = torch.cat([d.roi_index + offset for d, offset in zip(detections, offsets)])
         kept = [p[d.roi_index] for d, p in zip(detections, proposals)]
-        return torch.cat(kept), self._grasp_pool(features, kept, image_sizes, pooled[index])
+        return torch.cat(kept), self._grasp_pool(features, kept, image_sizes, pooled, index)
 
     def _roi_votes(self, features: dict[str, Tensor], views: MirrorViews, proposals: list[Tensor],
                    detections: list[Detections], image_sizes: list[tuple[int, int]], anchors: Tensor,
