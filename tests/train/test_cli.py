@@ -167,6 +167,21 @@ def test_no_checkpoint_and_no_default_is_a_usage_error(tmp_path, monkeypatch, ti
     assert "no --checkpoint given" in capsys.readouterr().err
 
 
+def test_eval_refuses_a_bad_label_file_before_the_model_runs(trained_run, tmp_path, monkeypatch, capsys):
+    data = write_tiny_vmrd(tmp_path / "data")
+    last = data / "Grasps" / "0008.txt"  # the last image of the test split
+    lines = last.read_text().splitlines()
+    last.write_text("\n".join([lines[0], "1 2 three 4 5 6 7 8 1", *lines[1:]]) + "\n")
+
+    def no_model(*args, **kwargs):
+        raise AssertionError("the model ran before the labels were read")
+
+    monkeypatch.setattr(evaluate_module, "predict", no_model)
+    assert main(["eval", "--checkpoint", str(trained_run / "latest.pt"), "--data", str(data), "--format", "vmrd",
+                 "--split", "test"]) == 2
+    assert f"{last}:2: 'three' is not a number" in capsys.readouterr().err
+
+
 def test_two_process_ddp_matches_one_process(tiny_vmrd, tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     ddp = tmp_path / "ddp"

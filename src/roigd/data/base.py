@@ -50,6 +50,16 @@ class GraspDataset(ABC):
         """Annotation of the i-th image (no pixels read beyond the header)."""
         return self.load_annotation(self.ids[i])
 
+    def check_annotations(self) -> None:
+        """Read every image's annotation once (no pixels; a few seconds for thousands of images).
+
+        DataError naming the first bad file (and line), so that a long pass
+        over the images (``roigd eval``, ``roigd calibrate``) fails before it
+        starts instead of at that image.
+        """
+        for i in range(len(self)):
+            self.annotation(i)
+
     @abstractmethod
     def load_annotation(self, image_id: str) -> Annotation:
         """Objects and grasps of one image."""

@@ -167,9 +167,11 @@ def evaluate_loaded(loaded: LoadedModel, dataset: GraspDataset, split_ids: Seque
     On a single-object data set (``dataset.single_object``: Cornell,
     Jacquard) a multi-class model's labels and boxes are dropped, so the
     result is the paper's single-object measure: the best grasp of the
-    highest-scoring ROI, judged by the rectangle metric.
+    highest-scoring ROI, judged by the rectangle metric. Every annotation
+    is read before the model runs (a bad file fails at once).
     """
     part = dataset if split_ids is None else dataset.subset(split_ids)
+    part.check_annotations()
     room = request.finger_room()
     check = None if room is None else RoomCheck(room, part)
     torch_set = GraspTorchDataset(part, loaded.label_map, loaded.config.input_mode, with_targets=False,
