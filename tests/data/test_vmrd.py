@@ -175,6 +175,19 @@ def test_missing_and_malformed_files(tmp_path: Path, shared_data: Path) -> None:
     assert info.value.line == 2
 
 
+def test_a_missing_image_is_found_by_the_annotation_check(tmp_path: Path) -> None:
+    write_sample(tmp_path, _synthetic_sample("scene_0001"))
+    write_sample(tmp_path, _synthetic_sample("scene_0002"))
+    dataset = VMRDDataset(tmp_path)
+    dataset.check_annotations()
+    image = tmp_path / "JPEGImages" / "scene_0002.jpg"
+    image.unlink()
+    assert dataset.load_annotation("scene_0002").size == (60, 80)  # the XML's size: the image is not read
+    with pytest.raises(DataError, match="no such file") as info:
+        dataset.check_annotations()
+    assert info.value.path == str(image)
+
+
 def test_depth_of_the_wrong_size_is_refused(tmp_path: Path) -> None:
     sample = _synthetic_sample()
     write_sample(tmp_path, sample)

@@ -20,6 +20,7 @@ from roigd.evaluation.predictions import read_predictions
 from roigd.model.config import ModelConfig
 from roigd.model.factory import build_model
 from roigd.train import evaluate as evaluate_module
+from roigd.train import session as session_module
 from roigd.train.checkpoint import load_checkpoint
 from roigd.train.evaluate import resolve_checkpoint
 
@@ -180,6 +181,34 @@ def test_eval_refuses_a_bad_label_file_before_the_model_runs(trained_run, tmp_pa
     assert main(["eval", "--checkpoint", str(trained_run / "latest.pt"), "--data", str(data), "--format", "vmrd",
                  "--split", "test"]) == 2
     assert f"{last}:2: 'three' is not a number" in capsys.readouterr().err
+
+
+def test_eval_refuses_a_missing_image_before_the_model_runs(trained_run, tmp_path, monkeypatch, capsys):
+    data = write_tiny_vmrd(tmp_path / "data")
+    image = data / "JPEGImages" / "0008.jpg"  # the last image of the test split
+    image.unlink()
+
+    def no_model(*args, **kwargs):
+        raise AssertionError("the model ran before the images were looked for")
+
+    monkeypatch.setattr(evaluate_module, "predict", no_model)
+    assert main(["eval", "--checkpoint", str(trained_run / "latest.pt"), "--data", str(data), "--format", "vmrd",
+                 "--split", "test"]) == 2
+    assert f"{image}: no such file" in capsys.readouterr().err
+
+
+def test_train_refuses_a_missing_image_before_the_first_step(tmp_path, monkeypatch, capsys):
+    data = write_tiny_vmrd(tmp_path / "data")
+    image = data / "JPEGImages" / "0003.jpg"  # a training image
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("training began before the images were looked for")
+
+    monkeypatch.setattr(session_module, "train", no_training)
+    image.unlink()
+    assert main(_train_args(data, tmp_path / "run")) == 2
+    assert f"{image}: no such file" in capsys.readouterr().err
+    assert not (tmp_path / "run" / "latest.pt").exists()
 
 
 def test_two_process_ddp_matches_one_process(tiny_vmrd, tmp_path):

@@ -142,6 +142,10 @@ def test_several_data_folders_are_read_as_one(tmp_path):
     assert open_datasets([first], "vmrd").ids == VMRDDataset(first).ids
     with pytest.raises(DataError, match="no image 'other/0000'"):
         joined.load_annotation("other/0000")
+    joined.check_annotations()
+    (second / "JPEGImages" / "0001.jpg").unlink()
+    with pytest.raises(DataError, match="0001.jpg: no such file"):
+        joined.check_annotations()
     with pytest.raises(UsageError, match="both called 'multi'"):
         ConcatGraspDataset([VMRDDataset(first), VMRDDataset(first)])
 

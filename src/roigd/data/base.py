@@ -51,14 +51,23 @@ class GraspDataset(ABC):
         return self.load_annotation(self.ids[i])
 
     def check_annotations(self) -> None:
-        """Read every image's annotation once (no pixels; a few seconds for thousands of images).
+        """Read every image's annotation once and look for its image file (no pixels; a few seconds for thousands).
 
         DataError naming the first bad file (and line), so that a long pass
         over the images (``roigd eval``, ``roigd calibrate``) fails before it
         starts instead of at that image.
         """
-        for i in range(len(self)):
-            self.annotation(i)
+        for image_id in self.ids:
+            self.load_annotation(image_id)
+            self.check_image_file(image_id)
+
+    def check_image_file(self, image_id: str) -> None:
+        """DataError naming the image file of ``image_id`` when it is not there (no pixels read).
+
+        Nothing to do by default: readers whose annotation needs the image's
+        header or listing (Cornell, Jacquard) have already found it.
+        """
+        self.position(image_id)
 
     @abstractmethod
     def load_annotation(self, image_id: str) -> Annotation:

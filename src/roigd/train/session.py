@@ -115,6 +115,9 @@ def run_training(request: TrainRequest) -> TrainResult:
         train_data = open_datasets(data_roots(request), request.fmt, split=split)
         val_split = spec.data.get("val_split")
         val_data = open_datasets(data_roots(request), request.fmt, split=val_split) if val_split else None
+        for data in (train_data, val_data):
+            if data is not None:
+                data.check_annotations()  # a bad file fails now, not hours into the run
         options = TrainOptions(device=request.device, resume=request.resume, stop_after=request.stop_after,
                                progress=request.progress)
         return train(spec, train_data, val_data, request.out, options, ctx)
