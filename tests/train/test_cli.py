@@ -168,33 +168,33 @@ def test_no_checkpoint_and_no_default_is_a_usage_error(tmp_path, monkeypatch, ti
     assert "no --checkpoint given" in capsys.readouterr().err
 
 
-def test_eval_refuses_a_bad_label_file_before_the_model_runs(trained_run, tmp_path, monkeypatch, capsys):
-    data = write_tiny_vmrd(tmp_path / "data")
-    last = data / "Grasps" / "0008.txt"  # the last image of the test split
+def _bad_grasp_line(data):
+    """Break the grasps file of the test split's last image; the error the reader must give."""
+    last = data / "Grasps" / "0008.txt"
     lines = last.read_text().splitlines()
     last.write_text("\n".join([lines[0], "1 2 three 4 5 6 7 8 1", *lines[1:]]) + "\n")
-
-    def no_model(*args, **kwargs):
-        raise AssertionError("the model ran before the labels were read")
-
-    monkeypatch.setattr(evaluate_module, "predict", no_model)
-    assert main(["eval", "--checkpoint", str(trained_run / "latest.pt"), "--data", str(data), "--format", "vmrd",
-                 "--split", "test"]) == 2
-    assert f"{last}:2: 'three' is not a number" in capsys.readouterr().err
+    return f"{last}:2: 'three' is not a number"
 
 
-def test_eval_refuses_a_missing_image_before_the_model_runs(trained_run, tmp_path, monkeypatch, capsys):
-    data = write_tiny_vmrd(tmp_path / "data")
-    image = data / "JPEGImages" / "0008.jpg"  # the last image of the test split
+def _missing_image(data):
+    """Remove the test split's last image (its XML has a size, so its annotation reads without it)."""
+    image = data / "JPEGImages" / "0008.jpg"
     image.unlink()
+    return f"{image}: no such file"
+
+
+@pytest.mark.parametrize("breaks", [_bad_grasp_line, _missing_image])
+def test_eval_refuses_bad_input_before_the_model_runs(trained_run, tmp_path, monkeypatch, capsys, breaks):
+    data = write_tiny_vmrd(tmp_path / "data")
+    message = breaks(data)
 
     def no_model(*args, **kwargs):
-        raise AssertionError("the model ran before the images were looked for")
+        raise AssertionError("the model ran before the annotations and images were checked")
 
     monkeypatch.setattr(evaluate_module, "predict", no_model)
     assert main(["eval", "--checkpoint", str(trained_run / "latest.pt"), "--data", str(data), "--format", "vmrd",
                  "--split", "test"]) == 2
-    assert f"{image}: no such file" in capsys.readouterr().err
+    assert message in capsys.readouterr().err
 
 
 def test_train_refuses_a_missing_image_before_the_first_step(tmp_path, monkeypatch, capsys):
