@@ -64,8 +64,9 @@ class GraspDataset(ABC):
     def check_image_file(self, image_id: str) -> None:
         """DataError naming the image file of ``image_id`` when it is not there (no pixels read).
 
-        Nothing to do by default: readers whose annotation needs the image's
-        header or listing (Cornell, Jacquard) have already found it.
+        By default only that the id is one of this set's: readers whose
+        annotation needs the image's header or listing (Cornell, Jacquard) have
+        already found the file when they read the annotation.
         """
         self.position(image_id)
 
