@@ -58,17 +58,16 @@ class GraspDataset(ABC):
         starts instead of at that image.
         """
         for image_id in self.ids:
-            self.load_annotation(image_id)
-            self.check_image_file(image_id)
+            self.check_files(image_id)
 
-    def check_image_file(self, image_id: str) -> None:
-        """DataError naming the image file of ``image_id`` when it is not there (no pixels read).
+    def check_files(self, image_id: str) -> None:
+        """Read the annotation of ``image_id`` and make sure its image file is there (no pixels read).
 
-        By default only that the id is one of this set's: readers whose
-        annotation needs the image's header or listing (Cornell, Jacquard) have
-        already found the file when they read the annotation.
+        DataError naming the bad file (and line). By default the annotation
+        alone: readers whose annotation needs the image's header or listing
+        (Cornell, Jacquard) find a missing image file while reading it.
         """
-        self.position(image_id)
+        self.load_annotation(image_id)
 
     @abstractmethod
     def load_annotation(self, image_id: str) -> Annotation:

@@ -53,9 +53,9 @@ class ConcatGraspDataset(GraspDataset):
         part, local = self._resolve(image_id)
         return dataclasses.replace(part.load_annotation(local), image_id=image_id)
 
-    def check_image_file(self, image_id: str) -> None:
+    def check_files(self, image_id: str) -> None:
         part, local = self._resolve(image_id)
-        part.check_image_file(local)
+        part.check_files(local)
 
     def load_sample(self, image_id: str) -> Sample:
         part, local = self._resolve(image_id)

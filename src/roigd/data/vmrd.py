@@ -353,14 +353,13 @@ class VMRDDataset(GraspDataset):
                 return folder / name
         return folder / f"{image_id}.jpg"
 
-    def check_image_file(self, image_id: str) -> None:
-        """DataError naming ``JPEGImages/<file>`` when the image of ``image_id`` is missing.
+    def check_files(self, image_id: str) -> None:
+        """Read the annotation of ``image_id``; DataError naming ``JPEGImages/<file>`` when its image is missing.
 
         An annotation with a ``<size>`` is read without its image, so a missing
         image would otherwise be found only when its pixels are wanted.
         """
-        xml_root, _ = self._parse_xml(image_id)
-        path = self.image_path(image_id, xml_root)
+        _, path = self._load(image_id)
         if not path.is_file():
             raise DataError(path, "no such file (the image of this annotation)")
 
