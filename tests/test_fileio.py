@@ -71,6 +71,8 @@ def test_files_torch_refuses_get_one_line_that_does_not_suggest_running_their_co
     assert _problem(pickled) == "holds pickled Python objects, which roigd does not load"
     assert "\n" not in _problem(cut) and _problem(cut)
     assert torch_load_problem(RuntimeError("first line\nsecond")) == "first line"
+    assert torch_load_problem(RuntimeError("reader failed: no directory. This is an internal error. If you")) == \
+        "reader failed: no directory"
     assert torch_load_problem(EOFError()) == "EOFError"
     with pytest.raises(UsageError, match=r"notes.txt: not a readable state dict \(not a torch.save file") as info:
         read_state_dict(text)

@@ -67,11 +67,15 @@ def torch_load_problem(exc: BaseException) -> str:
     """One line on why ``torch.load(..., weights_only=True)`` refused a file.
 
     torch's own text runs to many lines and suggests ``weights_only=False``,
-    which would run any code the file holds; roigd never does that.
+    which would run any code the file holds; roigd never does that. Of any
+    other text only the first sentence of the first line is kept (the zip
+    reader's runs on for four more sentences of advice on one line).
     """
     text = str(exc).strip()
     if isinstance(exc, pickle.UnpicklingError) and text.startswith("Weights only load failed"):
         if "can still be loaded" in text:
             return PICKLED_OBJECTS
         return NOT_A_TORCH_FILE
-    return text.splitlines()[0] if text else exc.__class__.__name__
+    if not text:
+        return exc.__class__.__name__
+    return text.splitlines()[0].split(". ")[0].rstrip(".")
