@@ -92,6 +92,9 @@ def test_depth_png_and_mask_round_trip(tmp_path: Path) -> None:
     np.testing.assert_allclose(back, [[0.5, np.nan], [1.234, np.nan]], equal_nan=True, rtol=1e-6)
     with pytest.raises(DataError, match="beyond"):
         io.write_depth_png_mm(tmp_path / "far.png", np.full((2, 2), 70.0))
+    Image.fromarray(np.full((2, 2), 200, dtype=np.uint8)).save(tmp_path / "picture.png")
+    with pytest.raises(DataError, match=r"picture.png: depth PNG is 8-bit \(at most 255 mm\)"):
+        io.read_depth_png_mm(tmp_path / "picture.png")
     mask = np.array([[0, 3], [7, 0]])
     io.write_mask_png(tmp_path / "m.png", mask)
     assert Image.open(tmp_path / "m.png").mode == "L"

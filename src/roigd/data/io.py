@@ -97,11 +97,18 @@ def read_depth_tiff(path: str | Path, missing_value: float | None = None) -> np.
 
 
 def read_depth_png_mm(path: str | Path) -> np.ndarray:
-    """Read a uint16 PNG of millimetres as (H, W) float32 metres, NaN where the file holds 0."""
+    """Read a uint16 PNG of millimetres as (H, W) float32 metres, NaN where the file holds 0.
+
+    An 8-bit PNG is refused: it holds at most 255 mm, nearer than any table-top
+    camera sees, so it is a visualisation of depth rather than depth.
+    """
     img = _open_decoded(path)
     raw = np.asarray(img)
     if raw.ndim != 2 or raw.dtype.kind not in "iu":
         raise DataError(path, f"depth PNG must be single-channel integers, got {raw.dtype} {raw.shape}")
+    if raw.dtype.itemsize == 1:
+        raise DataError(path, "depth PNG is 8-bit (at most 255 mm), most likely a picture of depth: give the 16-bit "
+                              "PNG of millimetres, or a .tiff or .npy of metres")
     depth = raw.astype(np.float32) / np.float32(MM_PER_METRE)
     depth[raw == 0] = np.nan
     return depth
