@@ -23,7 +23,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="B's share, in [0, 1] (default 0.5: halfway)")
     parser.add_argument("--parts", choices=AVERAGE_PARTS, default="all",
                         help="average every weight (all, the default), or only ROI-GD's or FCGN's grasp head, "
-                             "or only the RPN and object head (detector)")
+                             "or only the RPN and object head (detector), or only one of those two (rpn, "
+                             "object-head; with --weight 1, B's object head on A's proposals and grasp head)")
     parser.set_defaults(func=run)
 
 

@@ -23,8 +23,13 @@ from roigd.train.checkpoint import Checkpoint, load_checkpoint, refuse_ensemble,
 from roigd.train.combine import TRAINING_ONLY_FIELDS
 from roigd.train.config import TRAIN_ONLY_PARTS
 
-AVERAGE_PARTS = ("all", *TRAIN_ONLY_PARTS)
-"""What may be averaged: every tensor, or the submodules of a ``--train-only`` choice."""
+DETECTOR_PARTS = {"rpn": ("rpn",), "object-head": ("roi_heads",)}
+"""The detector's two halves, which may be averaged apart: the RPN (so the proposals, and ROI-GD's grasp head's
+input, stay one checkpoint's) and the object head (box head and box predictor)."""
+PART_MODULES = {**TRAIN_ONLY_PARTS, **DETECTOR_PARTS}
+"""For each ``parts`` choice but ``all``, the network's submodules it averages."""
+AVERAGE_PARTS = ("all", *PART_MODULES)
+"""What may be averaged: every tensor, the submodules of a ``--train-only`` choice, or either half of the detector."""
 
 
 @dataclass(frozen=True)
@@ -39,7 +44,7 @@ class Averaged:
 def _prefixes(parts: str) -> tuple[str, ...] | None:
     if parts not in AVERAGE_PARTS:
         raise UsageError(f"parts must be one of {', '.join(AVERAGE_PARTS)}, got {parts!r}")
-    return None if parts == "all" else tuple(f"{name}." for name in TRAIN_ONLY_PARTS[parts])
+    return None if parts == "all" else tuple(f"{name}." for name in PART_MODULES[parts])
 
 
 def check_same_settings(first: Checkpoint, other: Checkpoint, path: Path, ignore: tuple[str, ...],
@@ -78,9 +83,11 @@ def average_checkpoints(a_path: str | Path, b_path: str | Path, target: str | Pa
     """Write ``(1 - weight) * A + weight * B`` over ``parts`` of two checkpoints to ``target``.
 
     weight: B's share in [0, 1] (0 gives A's weights, 1 B's, on the parts).
-    parts: ``all`` or a key of :data:`roigd.train.config.TRAIN_ONLY_PARTS`
-        (``grasp-head``: ``grasp_head.*``; ``detector``: ``rpn.*`` and
-        ``roi_heads.*``); the network must have them.
+    parts: ``all`` or a key of :data:`PART_MODULES` (``grasp-head``:
+        ``grasp_head.*``; ``detector``: ``rpn.*`` and ``roi_heads.*``;
+        ``rpn`` or ``object-head`` one of those two); the network must have
+        them. With ``weight`` 1 a part is B's outright (say, B's object head
+        on A's RPN and grasp head).
     The result is in the shipped form (no optimiser state, no training
     settings); its metrics say what was averaged. Raises UsageError for a
     weight or parts out of range and DataError (naming B) when the two are
