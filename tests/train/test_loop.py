@@ -169,7 +169,8 @@ def test_data_loading_workers_do_not_change_the_result(tiny_train, tmp_path):
 
 @pytest.mark.parametrize(("kind", "part", "learners"), [
     ("roigd", "grasp-head", ("grasp_head.",)), ("fcgn", "grasp-head", ("grasp_head.",)),
-    ("roigd", "detector", ("rpn.", "roi_heads.")), ("faster-rcnn", "detector", ("rpn.", "roi_heads."))])
+    ("roigd", "detector", ("rpn.", "roi_heads.")), ("faster-rcnn", "detector", ("rpn.", "roi_heads.")),
+    ("roigd", "object-head", ("roi_heads.",)), ("faster-rcnn", "object-head", ("roi_heads.",))])
 def test_train_only_a_part_leaves_the_rest_as_it_started(tiny_train, tmp_path, kind, part, learners):
     spec = _spec(tiny_train, kind=kind, val_every=0, steps=2, train_only=part)
     train(spec, tiny_train, None, tmp_path / "run", QUIET)
@@ -181,7 +182,7 @@ def test_train_only_a_part_leaves_the_rest_as_it_started(tiny_train, tmp_path, k
     assert all(any(key.startswith(prefix) for key in moved) for prefix in learners)  # each learning part moved
 
 
-@pytest.mark.parametrize("part", ["grasp-head", "detector"])
+@pytest.mark.parametrize("part", ["grasp-head", "detector", "object-head"])
 def test_train_only_keeps_the_batch_norm_statistics_of_the_parts_that_do_not_learn(tiny_train, tmp_path, part):
     config = tiny_model_config(norm_layer="bn")  # running statistics move in train mode
     torch.manual_seed(3)
@@ -197,7 +198,8 @@ def test_train_only_keeps_the_batch_norm_statistics_of_the_parts_that_do_not_lea
 
 
 @pytest.mark.parametrize(("part", "kinds"), [("grasp-head", ("faster-rcnn", "cascade")),
-                                             ("detector", ("fcgn", "cascade"))])
+                                             ("detector", ("fcgn", "cascade")),
+                                             ("object-head", ("fcgn", "cascade"))])
 def test_train_only_needs_a_network_with_that_part(tiny_train, tmp_path, part, kinds):
     for kind in kinds:
         with pytest.raises(UsageError, match=f"--train-only {part} needs"):

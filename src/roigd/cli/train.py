@@ -116,7 +116,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--train-only", choices=TRAIN_ONLY,
                         help="train only this part (grasp-head: ROI-GD's or FCGN's grasp head; detector: the RPN "
                              "and object head of ROI-GD or Faster R-CNN, the backbone frozen, so ROI-GD's grasps on "
-                             "any ROI stay the same); the rest keeps its weights, e.g. when fine-tuning with --init")
+                             "any ROI stay the same; object-head: the box head and box predictor alone, the RPN "
+                             "frozen too, so the proposals stay the same); the rest keeps its weights, e.g. when "
+                             "fine-tuning with --init")
     parser.add_argument("--grasp-rank-weight", type=float,
                         help="weight of the grasp ranking loss (default 0: off, as in the paper)")
     parser.add_argument("--grasp-distill-weight", type=float, metavar="W",

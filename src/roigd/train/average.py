@@ -23,13 +23,11 @@ from roigd.train.checkpoint import Checkpoint, load_checkpoint, refuse_ensemble,
 from roigd.train.combine import TRAINING_ONLY_FIELDS
 from roigd.train.config import TRAIN_ONLY_PARTS
 
-DETECTOR_PARTS = {"rpn": ("rpn",), "object-head": ("roi_heads",)}
-"""The detector's two halves, which may be averaged apart: the RPN (so the proposals, and ROI-GD's grasp head's
-input, stay one checkpoint's) and the object head (box head and box predictor)."""
-PART_MODULES = {**TRAIN_ONLY_PARTS, **DETECTOR_PARTS}
+PART_MODULES = {**TRAIN_ONLY_PARTS, "rpn": ("rpn",)}
 """For each ``parts`` choice but ``all``, the network's submodules it averages."""
 AVERAGE_PARTS = ("all", *PART_MODULES)
-"""What may be averaged: every tensor, the submodules of a ``--train-only`` choice, or either half of the detector."""
+"""What may be averaged: every tensor, the submodules of a ``--train-only`` choice (``object-head`` among them), or
+the RPN alone (so that the proposals, and ROI-GD's grasp head's input, stay one checkpoint's)."""
 
 
 @dataclass(frozen=True)

@@ -14,9 +14,10 @@ from roigd.data.transforms import AugmentConfig
 from roigd.errors import UsageError
 
 LR_SCHEDULES = ("constant", "step", "cosine", "inverse")
-TRAIN_ONLY_PARTS = {"grasp-head": ("grasp_head",), "detector": ("rpn", "roi_heads")}
+TRAIN_ONLY_PARTS = {"grasp-head": ("grasp_head",), "detector": ("rpn", "roi_heads"), "object-head": ("roi_heads",)}
 """For each ``train_only`` choice, the network's submodules that learn."""
-TRAIN_ONLY_KINDS = {"grasp-head": ("roigd", "fcgn"), "detector": ("roigd", "faster-rcnn")}
+TRAIN_ONLY_KINDS = {"grasp-head": ("roigd", "fcgn"), "detector": ("roigd", "faster-rcnn"),
+                    "object-head": ("roigd", "faster-rcnn")}
 """For each ``train_only`` choice, the networks that have those submodules."""
 TRAIN_ONLY = tuple(TRAIN_ONLY_PARTS)
 
@@ -53,7 +54,10 @@ class TrainConfig:
         keep their weights (a grasp-only fine-tune); or ``"detector"``: only
         the RPN and the object head of ROI-GD or Faster R-CNN learn; the
         backbone (and ROI-GD's grasp head) keep theirs, so ROI-GD's grasps on
-        any given ROI stay the same. The parts that do not learn also keep
+        any given ROI stay the same; or ``"object-head"``: only the object
+        head (box head and box predictor) learns, the RPN frozen too, so the
+        proposals and ROI-GD's grasps on them stay the same and the head learns
+        on the proposals it will see. The parts that do not learn also keep
         their batch norm statistics (their batch norm layers stay in eval mode).
     average_from: also keep the mean of the network's weights after each of
         the steps ``average_from + 1`` to the last (0: every step of the run;
