@@ -53,30 +53,21 @@ def test_halfway_on_the_grasp_head_and_the_first_checkpoint_elsewhere(tmp_path: 
     assert set(result[0]) >= {"boxes", "labels", "scores", "grasps", "grasp_scores"}
 
 
-def test_weights_zero_and_one_give_either_network(tmp_path: Path) -> None:
+@pytest.mark.parametrize("parts, moved", [("detector", ("rpn.", "roi_heads.")), ("rpn", ("rpn.",)),
+                                          ("object-head", ("roi_heads.",))])
+def test_weights_zero_and_one_give_either_network(tmp_path: Path, parts: str, moved: tuple[str, ...]) -> None:
     a, b = _save(tmp_path / "a.pt", 0, 1), _save(tmp_path / "b.pt", 1, 1)
     average_checkpoints(a, b, tmp_path / "w0.pt", weight=0.0)
-    average_checkpoints(a, b, tmp_path / "w1.pt", weight=1.0, parts="detector")
+    done = average_checkpoints(a, b, tmp_path / "w1.pt", weight=1.0, parts=parts)
     first, second = load_checkpoint(a).model, load_checkpoint(b).model
     w0, w1 = load_checkpoint(tmp_path / "w0.pt").model, load_checkpoint(tmp_path / "w1.pt").model
     assert all(torch.equal(w0[k], first[k]) for k in first)
-    for key in first:
-        want = second if key.startswith(("rpn.", "roi_heads.")) and first[key].is_floating_point() else first
-        assert torch.equal(w1[key], want[key]), key
-
-
-@pytest.mark.parametrize("parts, moved", [("rpn", "rpn."), ("object-head", "roi_heads.")])
-def test_either_half_of_the_detector_alone(tmp_path: Path, parts: str, moved: str) -> None:
-    a, b = _save(tmp_path / "a.pt", 0, 1), _save(tmp_path / "b.pt", 1, 1)
-    done = average_checkpoints(a, b, tmp_path / "half.pt", weight=1.0, parts=parts)
-    first, second = load_checkpoint(a).model, load_checkpoint(b).model
-    out = load_checkpoint(tmp_path / "half.pt").model
     assert done.averaged == sum(k.startswith(moved) and v.is_floating_point() for k, v in first.items()) > 0
-    for key in first:
+    for key in first:  # the parts B's outright (either half of the detector alone too), A's elsewhere
         want = second if key.startswith(moved) and first[key].is_floating_point() else first
-        assert torch.equal(out[key], want[key]), key
+        assert torch.equal(w1[key], want[key]), key
     with torch.no_grad():
-        result = load_model(tmp_path / "half.pt").model.eval()([torch.rand(3, 72, 96)])
+        result = load_model(tmp_path / "w1.pt").model.eval()([torch.rand(3, 72, 96)])
     assert set(result[0]) >= {"boxes", "labels", "scores", "grasps", "grasp_scores"}
 
 
