@@ -27,7 +27,7 @@ import numpy as np
 
 from roigd.cli.output import format_table
 from roigd.data.registry import open_dataset
-from roigd.evaluation.ceiling import label_ceiling, map_grasp_ceiling, with_good_grasps
+from roigd.evaluation.ceiling import class_ceiling, label_ceiling, map_grasp_ceiling, with_good_grasps
 from roigd.evaluation.predictions import read_predictions
 from roigd.evaluation.scoring import score
 
@@ -48,6 +48,7 @@ def main() -> int:
     parser.add_argument("--predictions", type=_named, action="append", default=[], metavar="NAME=PRED.json",
                         help="a predictions file to score on every labelling (repeat)")
     parser.add_argument("--map-grasp", action="store_true", help="bound mAP with grasp (several objects a scene)")
+    parser.add_argument("--per-class", action="store_true", help="class by class, on --data's labels")
     parser.add_argument("--draws", type=int, default=5, help="random draws of the good grasps (--map-grasp)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
@@ -55,8 +56,12 @@ def main() -> int:
     labellings = [open_dataset(root, "vmrd", split=None) for root in roots]
     pool = open_dataset(args.pool, "vmrd", split=None)
     ids = labellings[0].split_ids(args.split)
+    if args.map_grasp and args.per_class:
+        parser.error("--map-grasp and --per-class are two reports; ask for one")
     if args.map_grasp:
         return _map_grasp(args, roots, labellings, pool, ids)
+    if args.per_class:
+        return _per_class(args, labellings[0], pool, ids)
     ceilings = label_ceiling(pool, labellings, ids)
     scored = {}
     for name, path in args.predictions:
@@ -73,6 +78,35 @@ def main() -> int:
     table.append(["mean", "", *(f"{100 * means[k]:.1f}" for k in keys)])
     print(f"top-1 grasp accuracy in % against each labelling; good grasps from {args.pool}")
     print(format_table(["labels", "images", "random good grasp", "best good grasp (left out)", *scored], table))
+    return 0
+
+
+def _per_class(args: argparse.Namespace, labelling, pool, ids: list[str]) -> int:
+    """The ``--per-class`` report (module doc), on ``--data``'s labels."""
+    classes = {name: c.to_dict() for name, c in class_ceiling(pool, labelling, ids).items()}
+    for name, path in args.predictions:
+        per_class = score(labelling, read_predictions(path), ids, source=path).per_class or {}
+        for cls, row in classes.items():
+            found = per_class.get(cls)
+            row[name] = None if found is None else {"found": found.found,
+                                                    "found_grasp_accuracy": found.found_grasp_accuracy}
+    if args.json:
+        print(json.dumps({"pool": str(args.pool), "labels": str(args.data), "split": args.split,
+                          "classes": classes}))
+        return 0
+
+    def accuracy(row: dict | None) -> str:
+        if row is None or row["found"] == 0:
+            return "-"
+        return f"{100 * row['found_grasp_accuracy']:.1f} ({row['found']})"
+
+    names = [name for name, _ in args.predictions]
+    table = [[cls, r["objects"], f"{r['labels']:.1f}", f"{r['pool']:.1f}", f"{100 * r['accepted']:.1f}",
+              *(accuracy(r[n]) for n in names)] for cls, r in classes.items()]
+    print(f"per class on {args.data}'s labels; good grasps from {args.pool}; predictions: % of the found objects "
+          "with a right top grasp (found objects)")
+    print(format_table(["class", "objects", "labels / object", "good grasps / object",
+                        "random good grasp accepted %", *names], table))
     return 0
 
 

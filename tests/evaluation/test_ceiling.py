@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from roigd.errors import DataError, UsageError
-from roigd.evaluation.ceiling import label_ceiling, map_grasp_ceiling, with_good_grasps
+from roigd.evaluation.ceiling import class_ceiling, label_ceiling, map_grasp_ceiling, with_good_grasps
 from roigd.evaluation.predictions import Detection, ImagePredictions
 from roigd.evaluation.scoring import score
 from roigd.records import Annotation, GraspObject
@@ -102,3 +102,27 @@ def test_with_good_grasps_swaps_only_the_grasps_of_found_objects() -> None:
     assert with_good_grasps(preds, pool, labels, ["a"], draws=2) == pytest.approx((1.0 + 0.0) / 2)
     with pytest.raises(UsageError, match="draws >= 1"):
         with_good_grasps(preds, pool, labels, ["a"], draws=0)
+
+
+def test_class_ceiling_judges_each_object_by_its_own_labels() -> None:
+    # Image a: the mug has 2 good grasps (places 0, 1), 1 of them labelled; the box 1 (place 2), labelled.
+    # Image b: the mug's labels miss its one good grasp; the box has labels but no good grasp known.
+    # Image c: a mug without labels, not counted. Place 1 is the box's label in b, never the mug's.
+    pool = MemoryDataset([_scene("a", ("mug", "box"), [PLACES[0], PLACES[1], PLACES[2]], [0, 0, 1]),
+                          _scene("b", ("mug", "box"), [PLACES[0]], [0]),
+                          _scene("c", ("mug",), [PLACES[0]], [0])])
+    labels = MemoryDataset([_scene("a", ("mug", "box"), [PLACES[0], PLACES[2]], [0, 1]),
+                            _scene("b", ("mug", "box"), [PLACES[3], PLACES[0]], [0, 1]),
+                            _scene("c", ("mug",), [], [])])
+    classes = class_ceiling(pool, labels, ["a", "b", "c"])
+    assert list(classes) == ["box", "mug"]
+    mug, box = classes["mug"], classes["box"]
+    assert (mug.objects, mug.labels, mug.pool) == (2, 1.0, 1.5)
+    assert mug.accepted == pytest.approx((0.5 + 0.0) / 2)
+    # The box of image b: its label lies on the mug's good grasp, which is not the box's; no good grasp: 0.
+    assert (box.objects, box.labels, box.pool) == (2, 1.0, 0.5)
+    assert box.accepted == pytest.approx((1.0 + 0.0) / 2)
+    assert mug.to_dict() == {"objects": 2, "labels": 1.0, "pool": 1.5, "accepted": mug.accepted}
+    other = MemoryDataset([_scene("a", ("box", "mug"), [PLACES[0]], [0])])
+    with pytest.raises(DataError, match="image a: the pool's objects"):
+        class_ceiling(other, labels, ["a"])

@@ -220,3 +220,48 @@ def map_grasp_ceiling(pool: GraspDataset, labelling: GraspDataset, image_ids: Se
     objects = sum(len(np.unique(a.grasp_owner)) for a in annotations)
     return MapCeiling(images=len(ids), objects=objects, draws=draws,
                       **{key: float(np.mean(values)) for key, values in runs.items()})
+
+
+@dataclass(frozen=True)
+class ClassCeiling:
+    """What a random good grasp of its own scores on one class's objects against their labels.
+
+    objects: objects of the class with at least one label (those ``found_grasp_accuracy``
+    counts); labels, pool: their labels and their pool's good grasps per object, means;
+    accepted: the share of an object's good grasps that its own labels accept (0 for an
+    object without a good grasp), mean over the objects, in [0, 1]: where a detector's
+    ``per_class`` ``found_grasp_accuracy`` stands well below it the model loses, where both
+    are low the labels do.
+    """
+
+    objects: int
+    labels: float
+    pool: float
+    accepted: float
+
+    def to_dict(self) -> dict:
+        return {"objects": self.objects, "labels": self.labels, "pool": self.pool, "accepted": self.accepted}
+
+
+def class_ceiling(pool: GraspDataset, labelling: GraspDataset,
+                  image_ids: Sequence[str]) -> dict[str, ClassCeiling]:
+    """Class name -> :class:`ClassCeiling` over ``image_ids`` (sorted by name; only classes with labels).
+
+    pool: the same scenes with grasps known to be good (e.g. dense labels). Each object is
+    judged by its own labels only (the rectangle metric against the grasps it owns), as
+    ``roigd score`` judges a found object. DataError where an image's objects differ.
+    """
+    _, pools, annotations = _paired_annotations(pool, labelling, image_ids, 1, "class_ceiling")
+    counts: dict[str, list[tuple[int, int, float]]] = {}
+    for p, a in zip(pools, annotations):
+        for k, obj in enumerate(a.objects):
+            labels = a.grasps[a.grasp_owner == k]
+            if not len(labels):
+                continue
+            good = p.grasps[p.grasp_owner == k]
+            share = float(_accepted(good, labels).mean()) if len(good) else 0.0
+            counts.setdefault(obj.name, []).append((len(labels), len(good), share))
+    return {name: ClassCeiling(objects=len(rows), labels=float(np.mean([r[0] for r in rows])),
+                               pool=float(np.mean([r[1] for r in rows])),
+                               accepted=float(np.mean([r[2] for r in rows])))
+            for name, rows in sorted(counts.items())}
