@@ -107,7 +107,7 @@ def test_with_good_grasps_swaps_only_the_grasps_of_found_objects() -> None:
 def test_class_ceiling_judges_each_object_by_its_own_labels() -> None:
     # Image a: the mug has 2 good grasps (places 0, 1), 1 of them labelled; the box 1 (place 2), labelled.
     # Image b: the mug's labels miss its one good grasp; the box has labels but no good grasp known.
-    # Image c: a mug without labels, not counted. Place 1 is the box's label in b, never the mug's.
+    # Image c: a mug without labels, not counted. In b the box's label lies at place 0, the mug's good grasp.
     pool = MemoryDataset([_scene("a", ("mug", "box"), [PLACES[0], PLACES[1], PLACES[2]], [0, 0, 1]),
                           _scene("b", ("mug", "box"), [PLACES[0]], [0]),
                           _scene("c", ("mug",), [PLACES[0]], [0])])

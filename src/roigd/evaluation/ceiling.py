@@ -137,11 +137,15 @@ def _same_objects(pool: Annotation, labels: Annotation, where: str | Path) -> No
                                f"the labelling's {labels.class_names}; both must label the same scenes")
 
 
-def _paired_annotations(pool: GraspDataset, labelling: GraspDataset, image_ids: Sequence[str], draws: int,
-                        caller: str) -> tuple[list[str], list[Annotation], list[Annotation]]:
-    """The ids, the pool's and the labelling's annotations of ``image_ids``, checked to hold the same objects."""
+def _check_draws(draws: int, caller: str) -> None:
+    """UsageError naming ``caller`` unless ``draws`` >= 1."""
     if draws < 1:
         raise UsageError(f"{caller} needs draws >= 1, got {draws}")
+
+
+def _paired_annotations(pool: GraspDataset, labelling: GraspDataset,
+                        image_ids: Sequence[str]) -> tuple[list[str], list[Annotation], list[Annotation]]:
+    """The ids, the pool's and the labelling's annotations of ``image_ids``, checked to hold the same objects."""
     ids = list(image_ids)
     annotations = read_annotations(labelling, ids)
     pools = read_annotations(pool, ids)
@@ -191,7 +195,8 @@ def with_good_grasps(predictions: Mapping[str, ImagePredictions], pool: GraspDat
     The gap to the predictions' own mAP with grasp is what their grasps cost, the gap to
     :attr:`MapCeiling.random_ranked` what their detections cost. Deterministic given ``seed``.
     """
-    ids, pools, annotations = _paired_annotations(pool, labelling, image_ids, draws, "with_good_grasps")
+    _check_draws(draws, "with_good_grasps")
+    ids, pools, annotations = _paired_annotations(pool, labelling, image_ids)
     maps = []
     for draw in range(draws):
         rng = np.random.default_rng([seed, draw])
@@ -208,7 +213,8 @@ def map_grasp_ceiling(pool: GraspDataset, labelling: GraspDataset, image_ids: Se
     pool: the same scenes with grasps known to be good (e.g. dense labels). Deterministic given
     ``seed``. DataError where an image's objects differ between the two; UsageError for draws < 1.
     """
-    ids, pools, annotations = _paired_annotations(pool, labelling, image_ids, draws, "map_grasp_ceiling")
+    _check_draws(draws, "map_grasp_ceiling")
+    ids, pools, annotations = _paired_annotations(pool, labelling, image_ids)
     runs: dict[str, list[float]] = {"accepted": [], "random_ranked": [], "oracle_ranked": []}
     for draw in range(draws):
         for oracle, key in ((False, "random_ranked"), (True, "oracle_ranked")):
@@ -251,7 +257,7 @@ def class_ceiling(pool: GraspDataset, labelling: GraspDataset,
     judged by its own labels only (the rectangle metric against the grasps it owns), as
     ``roigd score`` judges a found object. DataError where an image's objects differ.
     """
-    _, pools, annotations = _paired_annotations(pool, labelling, image_ids, 1, "class_ceiling")
+    _, pools, annotations = _paired_annotations(pool, labelling, image_ids)
     counts: dict[str, list[tuple[int, int, float]]] = {}
     for p, a in zip(pools, annotations):
         for k, obj in enumerate(a.objects):
